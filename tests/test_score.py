@@ -1,0 +1,149 @@
+"""One-pass evaluation against hand-computed values, result-file checks, and `uoht score` end to end."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+from uoht_cli.app import app
+
+from uoht_data.errors import BenchmarkError
+from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.score import prepare_prediction, score_boxes, score_results
+from uoht_data.evaluation.synthetic import write_lookalike_benchmark
+
+# Frame 2 is invalid (no size); the result file is one line short; its frame 3 has zero width.
+GT = np.array([[10, 10, 20, 20], [10, 10, 20, 20], [0, 0, 0, 0], [20, 20, 10, 10], [20, 20, 10, 10]], float)
+RESULT = "0,0,5,5\n15\t10\t20\t20\n20 20 10 10\n0,0,0,5\n"
+# Per frame: IoU 1 (GT replaces frame 0), 0.6, -1 (invalid), 1 (repeats frame 2's box), 0 (zero padding).
+# Success hits over the 21 thresholds: 20 + 12 + 0 + 20 + 0 = 52 -> AUC 52 / 105.
+# Centre errors 0, 5, inf, 0, 25*sqrt(2) -> 3 of 5 within 20 px; normalised 0, 0.25, -1 (a hit), 0, 3.54 -> 3 of 5.
+
+
+def _write_sequence(root: Path, name: str, gt: np.ndarray) -> dict[str, object]:
+    (root / name / "imgs").mkdir(parents=True)
+    np.savetxt(root / name / "groundtruth_rect.txt", gt, fmt="%g", delimiter=",")
+    return {"path": f"{name}/imgs", "first": 1, "last": len(gt), "digits": 4, "ext": "jpg",
+            "anno": f"{name}/groundtruth_rect.txt"}
+
+
+def _benchmark(tmp_path: Path, gts: dict[str, np.ndarray]) -> Path:
+    root = tmp_path / "bench"
+    sequences = {name: _write_sequence(root, name, gt) for name, gt in gts.items()}
+    (root / "benchmark.json").write_text(json.dumps({"hand": {"sequences": sequences, "subsets": {}}}))
+    return root
+
+
+def test_hand_computed_sequence(tmp_path: Path) -> None:
+    root = _benchmark(tmp_path, {"Video_0001": GT})
+    (tmp_path / "res").mkdir()
+    (tmp_path / "res" / "Video_0001.txt").write_text(RESULT)
+    bench = load_benchmark(root / "benchmark.json")
+    report = score_results(bench, root, [tmp_path / "res"])
+    summary = report.scores[0].summary()
+    assert summary["auc"] == pytest.approx(100 * 52 / 105)
+    assert summary["precision"] == pytest.approx(60.0)
+    assert summary["norm_precision"] == pytest.approx(60.0)
+    assert report.warnings == (f"{tmp_path / 'res' / 'Video_0001.txt'}: 4 boxes for 5 frames (padded with zero boxes)",)
+    excluded = score_results(bench, root, [tmp_path / "res"], exclude_invalid=True).scores[0].summary()
+    assert excluded["auc"] == pytest.approx(100 * 52 / 84)
+    assert excluded["precision"] == pytest.approx(75.0)
+    assert excluded["norm_precision"] == pytest.approx(50.0)  # the invalid frame no longer counts as a hit
+
+
+def test_clean_up_rules() -> None:
+    gt = np.tile([[0.0, 0, 10, 10]], (5, 1))
+    pred = np.array([[0, 0, 0, 0], [1, 1, 5, 5], [9, 9, 0, 3], [9, 9, 3, 0], [2, 2, 4, 4], [7, 7, 7, 7]], float)
+    out = prepare_prediction(pred, gt)
+    # Cut to 5; frames 2 and 3 repeat frame 1 (chained); frame 0 is the ground truth.
+    np.testing.assert_allclose(out, [[0, 0, 10, 10], [1, 1, 5, 5], [1, 1, 5, 5], [1, 1, 5, 5], [2, 2, 4, 4]])
+
+
+def test_an_empty_result_is_padded(tmp_path: Path) -> None:
+    root = _benchmark(tmp_path, {"Video_0001": GT})
+    (tmp_path / "res").mkdir()
+    (tmp_path / "res" / "Video_0001.txt").write_text("")
+    summary = score_results(load_benchmark(root / "benchmark.json"), root, [tmp_path / "res"]).scores[0].summary()
+    # Frame 0 (the ground truth) passes 20 thresholds; frames 1, 3, 4 are zero boxes; frame 2 is invalid.
+    assert summary["auc"] == pytest.approx(100 * 20 / 105)
+    assert summary["norm_precision"] == pytest.approx(40.0)  # frame 0 and the invalid frame 2
+
+
+def test_thresholds_are_strict_for_iou_and_inclusive_for_distance() -> None:
+    gt = np.array([[0.0, 0, 100, 100], [0.0, 0, 100, 100]])
+    # Frame 1: IoU exactly 0.5 (50 x 100 inside 100 x 100) and centre error exactly 25 px.
+    scores = score_boxes({"s": np.array([[0.0, 0, 100, 100], [0.0, 0, 50, 100]])}, {"s": gt})
+    success = scores.success[0]
+    assert success[10] == 0.5 and success[9] == 1.0  # 0.5 > 0.5 fails, 0.5 > 0.45 holds
+    assert scores.precision[0, 25] == 1.0 and scores.precision[0, 24] == 0.5
+
+
+def test_sequences_weigh_the_same() -> None:
+    gts = {"long": np.tile([[0.0, 0, 10, 10]], (9, 1)), "short": np.tile([[0.0, 0, 10, 10]], (3, 1))}
+    preds = {"long": np.tile([[0.0, 0, 10, 10]], (9, 1)), "short": np.tile([[50.0, 50, 10, 10]], (3, 1))}
+    scores = score_boxes(preds, gts)
+    # long: every frame a hit; short: only frame 0 (the ground truth) -> (1 + 1/3) / 2, not 10 / 12.
+    assert scores.summary()["precision"] == pytest.approx(100 * (1 + 1 / 3) / 2)
+
+
+@pytest.mark.parametrize("line", ["nan,1,2,3", "1,2,-3,4", "1,2,3,inf"])
+def test_invalid_predictions_name_file_and_line(tmp_path: Path, line: str) -> None:
+    root = _benchmark(tmp_path, {"Video_0001": GT})
+    (tmp_path / "res").mkdir()
+    path = tmp_path / "res" / "Video_0001.txt"
+    path.write_text(f"1,2,3,4\n{line}\n")
+    with pytest.raises(BenchmarkError) as info:
+        score_results(load_benchmark(root / "benchmark.json"), root, [tmp_path / "res"])
+    assert info.value.path == path and info.value.line == 2
+
+
+def test_missing_results_and_skip_missing(tmp_path: Path) -> None:
+    root = _benchmark(tmp_path, {"Video_0001": GT, "Video_0002": GT})
+    bench = load_benchmark(root / "benchmark.json")
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "Video_0001.txt").write_text(RESULT)
+    (tmp_path / "a" / "Video_0002.txt").write_text(RESULT)
+    with pytest.raises(BenchmarkError, match="no result for sequence Video_0002") as info:
+        score_results(bench, root, [tmp_path / "a", tmp_path / "b"])
+    assert info.value.path == tmp_path / "b" / "Video_0002.txt"
+    report = score_results(bench, root, [tmp_path / "a", tmp_path / "b"], skip_missing=True)
+    assert report.skipped == ("Video_0002",) and all(s.names == ("Video_0001",) for s in report.scores)
+
+
+def test_cli_scores_a_synthetic_benchmark_end_to_end(tmp_path: Path) -> None:
+    root = tmp_path / "lookalike"
+    names = write_lookalike_benchmark(root, num_sequences=3, seed=1, num_frames=12)
+    perfect, shifted = tmp_path / "perfect", tmp_path / "shifted"
+    for folder, shift in ((perfect, 0.0), (shifted, 6.0)):
+        folder.mkdir()
+        for name in names:
+            gt = np.loadtxt((root / name / "groundtruth_rect.txt").read_text().replace(",", " ").splitlines())
+            np.savetxt(folder / f"{name}.txt", gt + [shift, 0, 0, 0], fmt="%.2f", delimiter=",")
+    out_json, out_png = tmp_path / "scores.json", tmp_path / "curves.png"
+    runner = CliRunner()
+    result = runner.invoke(app, ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root),
+                                 "--results", str(perfect), "--results", str(shifted), "--json", str(out_json),
+                                 "--plot", str(out_png)])
+    assert result.exit_code == 0, result.output
+    assert "similar" in result.output and "perfect" in result.output
+    report = json.loads(out_json.read_text())
+    expected = score_results(load_benchmark(root / "benchmark.json"), root, [perfect, shifted]).to_json()
+    assert report["perfect"]["auc"] == pytest.approx(expected["perfect"]["auc"])
+    # IoU 1 passes the 20 thresholds below 1.0 (the last one only by float rounding, as in OSTrack)
+    assert 100 * 20 / 21 - 1e-9 <= report["perfect"]["auc"] <= 100.0
+    assert report["perfect"]["precision"] == 100.0
+    assert report["shifted"]["auc"] < report["perfect"]["auc"]
+    assert set(report["shifted"]["sequences"]) == set(names)
+    assert set(report["shifted"]["subsets"]) == {"all", "similar", "other"}
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    (shifted / f"{names[1]}.txt").unlink()
+    failed = runner.invoke(app, ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root),
+                                 "--results", str(perfect), "--results", str(shifted)])
+    assert failed.exit_code == 2 and f"no result for sequence {names[1]}" in failed.output
+    assert "Traceback" not in failed.output
+    skipped = runner.invoke(app, ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root),
+                                  "--results", str(shifted), "--skip-missing", "--json", str(out_json)])
+    assert skipped.exit_code == 0 and json.loads(out_json.read_text())["num_sequences"] == 2

@@ -1,0 +1,37 @@
+"""Exception families of uoht; each carries the file (and line, when there is one) it is about."""
+
+from pathlib import Path
+
+
+class UohtError(Exception):
+    """Base of uoht's errors: a message about `path` (and 1-based `line`, if known), printed as one line."""
+
+    def __init__(self, message: str, path: str | Path | None = None, line: int | None = None) -> None:
+        self.message = message
+        self.path = None if path is None else Path(path)
+        self.line = line
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        where = "" if self.path is None else f"{self.path}" + ("" if self.line is None else f":{self.line}")
+        return f"{where}: {self.message}" if where else self.message
+
+
+class SpecError(UohtError):
+    """A manifest spec (TOML) is invalid: unknown key or kind, duplicate name, missing root, bad value."""
+
+
+class SourceError(UohtError):
+    """A dataset source cannot be read at all (missing root, broken JSON); the build stops (exit code 2)."""
+
+
+class ManifestError(UohtError):
+    """A built manifest folder is missing, incomplete or inconsistent."""
+
+
+class BenchmarkError(UohtError):
+    """A benchmark root, sequence or result file is missing or malformed."""
+
+
+class CheckpointError(UohtError):
+    """A weights file cannot be read or does not fit the model (missing, unexpected or wrong-shape tensors)."""

@@ -1,0 +1,208 @@
+"""One-pass evaluation (success / precision / normalised precision) with the conventions of OSTrack's analysis code.
+
+Conventions (those behind the UOSTrack paper's tables), re-implemented from their description:
+- IoU of x, y, w, h boxes (inclusive pixel corners, x + w - 1); centre = x + (w - 1) / 2; 21 success thresholds
+  0, 0.05, ..., 1 (IoU strictly above), AUC = mean of the success curve; precision thresholds 0..50 px (error <=),
+  reported at 20 px; normalised precision: centres divided by the ground-truth w, h, thresholds 0..0.50 step 0.01,
+  reported at 0.20. Percent; every sequence weighs the same.
+- Prediction clean-up: longer results are cut; a box with zero width or height repeats the previous box; shorter
+  results are then padded with zero boxes; the first frame is replaced by the ground truth. A NaN, infinite or
+  negative value where a size belongs is an error naming the file and line.
+- A ground-truth frame is valid when w > 0 and h > 0. Invalid frames get IoU -1 and centre error inf and stay in the
+  denominator; their normalised error is -1, so they count as hits at every normalised threshold (OSTrack's quirk,
+  kept by default for comparability). `exclude_invalid=True` drops invalid frames from numerator and denominator
+  (unlike OSTrack's `exclude_invalid_frames`, which only shrinks the denominator).
+All sequences of a result set are scored in one vectorised pass over their concatenated frames.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uoht_data.errors import BenchmarkError
+from uoht_data.evaluation.benchmarks import Benchmark, read_boxes
+
+SUCCESS_THRESHOLDS = np.arange(21) * 0.05  # OSTrack: 0..1 in steps of 0.05
+PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64)  # OSTrack: 0..50 px
+NORM_PRECISION_THRESHOLDS = np.arange(51) / 100.0  # OSTrack: 0..0.50 in steps of 0.01
+PRECISION_INDEX = 20  # reported at 20 px
+NORM_PRECISION_INDEX = 20  # reported at 0.20
+
+
+@dataclass(frozen=True)
+class Scores:
+    """Per-sequence curves of one result set, as fractions; row i is sequence `names[i]`."""
+
+    names: tuple[str, ...]
+    success: np.ndarray  # (S, 21)
+    precision: np.ndarray  # (S, 51)
+    norm_precision: np.ndarray  # (S, 51)
+
+    def subset(self, names: list[str] | tuple[str, ...]) -> "Scores":
+        """The rows of `names` (those scored; others are ignored)."""
+        index = {n: i for i, n in enumerate(self.names)}
+        rows = [index[n] for n in names if n in index]
+        return Scores(tuple(self.names[i] for i in rows), self.success[rows], self.precision[rows],
+                      self.norm_precision[rows])
+
+    def curves(self) -> dict[str, np.ndarray]:
+        """Mean curves over the sequences (each weighs the same), in percent."""
+        return {"success": 100.0 * self.success.mean(axis=0), "precision": 100.0 * self.precision.mean(axis=0),
+                "norm_precision": 100.0 * self.norm_precision.mean(axis=0)}
+
+    def summary(self) -> dict[str, float]:
+        """AUC, precision at 20 px and normalised precision at 0.20, in percent."""
+        curves = self.curves()
+        return {"auc": float(curves["success"].mean()), "precision": float(curves["precision"][PRECISION_INDEX]),
+                "norm_precision": float(curves["norm_precision"][NORM_PRECISION_INDEX])}
+
+    def per_sequence(self) -> dict[str, dict[str, float]]:
+        """`summary()` of every sequence on its own."""
+        auc = 100.0 * self.success.mean(axis=1)
+        prec = 100.0 * self.precision[:, PRECISION_INDEX]
+        norm = 100.0 * self.norm_precision[:, NORM_PRECISION_INDEX]
+        return {n: {"auc": float(a), "precision": float(p), "norm_precision": float(q)}
+                for n, a, p, q in zip(self.names, auc, prec, norm, strict=True)}
+
+    def to_json(self, subsets: dict[str, tuple[str, ...]]) -> dict[str, object]:
+        """`{auc, precision, norm_precision, curves, sequences: {name: ...}, subsets: {name: ...}}` (percent)."""
+        report: dict[str, object] = dict(self.summary())
+        report["num_sequences"] = len(self.names)
+        report["curves"] = {k: v.round(4).tolist() for k, v in self.curves().items()}
+        report["sequences"] = self.per_sequence()
+        parts = {name: self.subset(members) for name, members in subsets.items()}
+        report["subsets"] = {name: part.summary() | {"num_sequences": len(part.names)}
+                             for name, part in parts.items() if part.names}
+        return report
+
+
+def prepare_prediction(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """Apply the clean-up rules (cut, zero-size repeat, zero padding, first frame = ground truth)."""
+    n = len(gt)
+    pred = np.asarray(pred, dtype=np.float64)[:n]
+    zero = (pred[:, 2:] == 0.0).any(axis=1) & ~np.isnan(gt[: len(pred)]).any(axis=1)
+    zero[:1] = False
+    # Each zero-size box takes the last earlier box that was not replaced (chained repetition).
+    source = np.maximum.accumulate(np.where(zero, 0, np.arange(len(pred))))
+    pred = pred[source]
+    if len(pred) < n:
+        pred = np.concatenate([pred, np.zeros((n - len(pred), 4))])
+    pred[0] = gt[0]
+    return pred
+
+
+def frame_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-frame IoU, centre error (px), normalised centre error and validity of prepared predictions."""
+    valid = (gt[:, 2] > 0.0) & (gt[:, 3] > 0.0)
+    # Same float64 operations in the same order as OSTrack (inclusive pixel corners), so that boxes exactly on a
+    # threshold (a perfect box at IoU 1.0) land on the same side.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        top_left = np.maximum(pred[:, :2], gt[:, :2])
+        bottom_right = np.minimum(pred[:, :2] + pred[:, 2:] - 1.0, gt[:, :2] + gt[:, 2:] - 1.0)
+        side = np.clip(bottom_right - top_left + 1.0, 0.0, None)
+        inter = side[:, 0] * side[:, 1]
+        overlap = inter / (pred[:, 2] * pred[:, 3] + gt[:, 2] * gt[:, 3] - inter)
+        pred_centre = pred[:, :2] + 0.5 * (pred[:, 2:] - 1.0)
+        gt_centre = gt[:, :2] + 0.5 * (gt[:, 2:] - 1.0)
+        centre = np.sqrt(((pred_centre - gt_centre) ** 2).sum(axis=1))
+        norm = np.sqrt(((pred_centre / gt[:, 2:] - gt_centre / gt[:, 2:]) ** 2).sum(axis=1))
+    overlap[~valid] = -1.0
+    centre[~valid] = np.inf
+    norm[~valid] = -1.0
+    return overlap, centre, norm, valid
+
+
+def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclude_invalid: bool = False) -> Scores:
+    """Score raw predictions against ground truth, sequence by sequence (names = keys of `gts`, in order)."""
+    names = tuple(gts)
+    if not names:
+        raise BenchmarkError("no sequence to score")
+    gt_all = np.concatenate([gts[n] for n in names])
+    pred_all = np.concatenate([prepare_prediction(preds[n], gts[n]) for n in names])
+    overlap, centre, norm, valid = frame_errors(pred_all, gt_all)
+    lengths = np.array([len(gts[n]) for n in names])
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    weight = valid if exclude_invalid else np.ones(len(gt_all), dtype=bool)
+    denominators = np.add.reduceat(weight.astype(np.int64), starts)
+    if (denominators == 0).any():
+        empty = names[int(np.argmax(denominators == 0))]
+        raise BenchmarkError(f"sequence {empty} has no valid ground-truth frame to score")
+
+    def rates(hits: np.ndarray) -> np.ndarray:
+        return np.add.reduceat((hits & weight[:, None]).astype(np.int64), starts, axis=0) / denominators[:, None]
+
+    return Scores(names, rates(overlap[:, None] > SUCCESS_THRESHOLDS[None, :]),
+                  rates(centre[:, None] <= PRECISION_THRESHOLDS[None, :]),
+                  rates(norm[:, None] <= NORM_PRECISION_THRESHOLDS[None, :]))
+
+
+def read_result(path: Path) -> np.ndarray:
+    """A tracker's `<sequence>.txt` (x,y,w,h per line; empty = no box, padded like a short file); NaN, infinite or
+    negative values are errors naming the line."""
+    boxes = read_boxes(path, allow_empty=True)
+    bad = ~np.isfinite(boxes).all(axis=1) | (boxes[:, 2:] < 0.0).any(axis=1)
+    if bad.any():
+        line = int(np.argmax(bad))
+        raise BenchmarkError(f"invalid predicted box {boxes[line].tolist()} (NaN, infinite or negative size)",
+                             path, line + 1)
+    return boxes
+
+
+@dataclass(frozen=True)
+class ScoreReport:
+    """Scores of several result folders on the same sequences, with what was skipped or adjusted."""
+
+    benchmark: Benchmark
+    labels: tuple[str, ...]
+    scores: tuple[Scores, ...]
+    skipped: tuple[str, ...]  # sequences left out by --skip-missing (missing from the root or from a result folder)
+    warnings: tuple[str, ...]  # result files whose length differs from the ground truth (cut or padded)
+
+    def to_json(self) -> dict[str, object]:
+        """One result folder: its report; several: {label: report}."""
+        reports = {label: s.to_json(self.benchmark.subsets) for label, s in zip(self.labels, self.scores, strict=True)}
+        return next(iter(reports.values())) if len(reports) == 1 else reports
+
+
+def result_labels(results: list[Path]) -> tuple[str, ...]:
+    """Folder names, or full paths where two folders share a name."""
+    names = [p.name or str(p) for p in results]
+    return tuple(n if names.count(n) == 1 else str(p) for n, p in zip(names, results, strict=True))
+
+
+def score_results(benchmark: Benchmark, root: str | Path, results: list[str | Path], names: list[str] | None = None,
+                  exclude_invalid: bool = False, skip_missing: bool = False) -> ScoreReport:
+    """Score `<results>/<sequence>.txt` of each result folder against the ground truth under `root`.
+
+    All folders are scored on the same sequences. A sequence missing from the root or from any folder is a
+    BenchmarkError naming it, unless `skip_missing` leaves it out of every folder.
+    """
+    root = Path(root)
+    folders = [Path(r) for r in results]
+    wanted = benchmark.names() if names is None else [benchmark.info(n).name for n in names]
+    skipped: list[str] = []
+    scored: list[str] = []
+    for name in wanted:
+        gt_path = root / benchmark.info(name).anno
+        missing = [] if gt_path.is_file() else [(gt_path, f"sequence {name} is missing from the root")]
+        missing += [(f / f"{name}.txt", f"no result for sequence {name}") for f in folders
+                    if not (f / f"{name}.txt").is_file()]
+        if not missing:
+            scored.append(name)
+        elif skip_missing:
+            skipped.append(name)
+        else:
+            raise BenchmarkError(f"{missing[0][1]} (use --skip-missing to go on)", missing[0][0])
+    if not scored:
+        raise BenchmarkError(f"no sequence of {benchmark.name} to score under {root}")
+    gts = {name: benchmark.ground_truth(root, name) for name in scored}
+    warnings: list[str] = []
+    all_scores: list[Scores] = []
+    for folder in folders:
+        preds = {name: read_result(folder / f"{name}.txt") for name in scored}
+        warnings += [f"{folder / f'{name}.txt'}: {len(preds[name])} boxes for {len(gts[name])} frames "
+                     f"({'cut' if len(preds[name]) > len(gts[name]) else 'padded with zero boxes'})"
+                     for name in scored if len(preds[name]) != len(gts[name])]
+        all_scores.append(score_boxes(preds, gts, exclude_invalid))
+    return ScoreReport(benchmark, result_labels(folders), tuple(all_scores), tuple(skipped), tuple(warnings))

@@ -1,0 +1,1 @@
+"""Manifests: the schema, the build (spec -> Parquet) and the loader."""

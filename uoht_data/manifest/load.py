@@ -1,0 +1,127 @@
+"""`load_manifest`: open a built manifest; per-sequence boxes and visibility are views into one array."""
+
+import json
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from uoht_data.errors import ManifestError
+from uoht_data.manifest import schema
+
+
+class Manifest:
+    """A built manifest. Sequence rows are addressed by their 0-based index in `sequences`.
+
+    Only `sequences.parquet` and `manifest.json` are read on open; the frames are read on first use of
+    `frames`, `boxes` or `visible` (a sampler needs the sequence table only).
+    """
+
+    def __init__(self, root: Path, info: dict, sequences: pa.Table) -> None:
+        self.root = root
+        self.info = info
+        self.sequences = sequences
+        self.source_roots: dict[str, Path] = {name: Path(s["root"]) for name, s in info["sources"].items()}
+        self._columns: dict[str, np.ndarray] = {}
+
+    @property
+    def name(self) -> str:
+        return self.info["spec"]["name"]
+
+    @property
+    def weights(self) -> dict[str, float]:
+        """The spec's sampling weight per source."""
+        return {name: float(s["weight"]) for name, s in self.info["sources"].items()}
+
+    @property
+    def pairing(self) -> dict[str, str]:
+        """The spec's pairing recipe ("uoht" | "ostrack") per source."""
+        return {name: s["pairing"] for name, s in self.info["sources"].items()}
+
+    def __len__(self) -> int:
+        return self.sequences.num_rows
+
+    def column(self, name: str) -> np.ndarray:
+        """One sequence column as numpy (strings as an object array), cached."""
+        return self._columns.setdefault(name, self.sequences.column(name).to_numpy(zero_copy_only=False))
+
+    @cached_property
+    def frames(self) -> pa.Table:
+        """All frames, source partitions concatenated in manifest.json's source order."""
+        parts = []
+        for name in self.info["sources"]:
+            path = self.root / schema.frames_file(name)
+            if not path.exists():
+                raise ManifestError("frames partition missing", path)
+            table = pq.ParquetFile(path).read()
+            parts.append(table.append_column("source", pa.array([name] * table.num_rows, pa.string())))
+        return pa.concat_tables(parts)
+
+    @cached_property
+    def frame_offsets(self) -> np.ndarray:
+        """Global row of each sequence's first frame in `frames`."""
+        counts = self.column("num_frames").astype(np.int64)
+        sources = self.column("source")
+        base = {}
+        total = 0
+        for name in self.info["sources"]:
+            base[name] = total
+            total += int(counts[sources == name].sum())
+        return self.column("frame_start") + np.array([base[s] for s in sources], dtype=np.int64)
+
+    @cached_property
+    def _boxes(self) -> np.ndarray:
+        frames = self.frames
+        return np.stack([frames.column(c).to_numpy() for c in ("x", "y", "w", "h")], axis=1)
+
+    @cached_property
+    def _visible(self) -> np.ndarray:
+        return self.frames.column("visible").to_numpy(zero_copy_only=False)
+
+    def _slice(self, index: int) -> slice:
+        start = int(self.frame_offsets[index])
+        return slice(start, start + int(self.column("num_frames")[index]))
+
+    def boxes(self, index: int) -> np.ndarray:
+        """(num_frames, 4) float32 x, y, w, h of a sequence: a view, not a copy."""
+        return self._boxes[self._slice(index)]
+
+    def visible(self, index: int) -> np.ndarray:
+        """(num_frames,) bool visibility of a sequence: a view, not a copy."""
+        return self._visible[self._slice(index)]
+
+    def frame_path(self, index: int, frame: int) -> Path:
+        """Absolute path of a sequence's 0-based `frame` on disk."""
+        template = self.column("path_template")[index]
+        number = int(self.column("frame_base")[index]) + frame
+        return self.source_roots[self.column("source")[index]] / template.format(frame=number)
+
+    @cached_property
+    def rejects(self) -> pa.Table:
+        return pq.read_table(self.root / schema.REJECTS_FILE)
+
+    def find(self, source: str, sequence: str) -> int:
+        """Row index of a (source, sequence) pair."""
+        hits = np.flatnonzero((self.column("source") == source) & (self.column("sequence") == sequence))
+        if not len(hits):
+            raise KeyError(f"{source}/{sequence} not in manifest {self.root}")
+        return int(hits[0])
+
+
+def load_manifest(path: str | Path) -> Manifest:
+    """Open a manifest folder written by `build_manifest`."""
+    root = Path(path).resolve()
+    info_path = root / schema.INFO_FILE
+    if not info_path.exists():
+        raise ManifestError("not a uoht manifest (no manifest.json)", root)
+    try:
+        info = json.loads(info_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ManifestError(f"broken manifest.json: {exc}", info_path) from None
+    if info.get("format_version") != schema.FORMAT_VERSION:
+        raise ManifestError(f"manifest format {info.get('format_version')}, this uoht reads {schema.FORMAT_VERSION}",
+                            info_path)
+    sequences = pq.ParquetFile(root / schema.SEQUENCES_FILE).read()
+    return Manifest(root, info, sequences)

@@ -1,0 +1,71 @@
+"""Arrow schemas and file layout of a manifest folder.
+
+    DIR/sequences.parquet                 one row per sequence (SEQUENCES)
+    DIR/frames/source=<name>/part-0.parquet   one row per frame, hive-partitioned by source (FRAMES)
+    DIR/rejects.parquet                   what the build dropped or downgraded, and why (REJECTS)
+    DIR/manifest.json                     resolved spec, source roots, per-source counts, uoht version, time
+"""
+
+import pyarrow as pa
+
+FORMAT_VERSION = 1
+
+SEQUENCES = pa.schema([
+    ("source", pa.string()),
+    ("sequence", pa.string()),  # dataset's sequence name; for detection sources the annotation id
+    ("kind", pa.string()),  # "video" | "image" (one-frame sequence from a detection annotation)
+    ("class_name", pa.string()),  # null when the dataset has no class (TrackingNet without a class map)
+    ("major_class", pa.string()),  # GOT-10k major_class; COCO supercategory; else null
+    ("domain", pa.string()),  # "underwater" | "open-air"
+    ("split", pa.string()),
+    ("num_frames", pa.int32()),
+    ("num_visible", pa.int32()),
+    ("width", pa.int32()),  # image size, null when not read (verify_images = false)
+    ("height", pa.int32()),
+    ("path_template", pa.string()),  # relative to the source root; `{frame}` is the on-disk frame number
+    ("frame_base", pa.int32()),  # on-disk number of frame 0
+    ("frame_start", pa.int64()),  # first row of this sequence in its source's frames partition
+])
+
+FRAMES = pa.schema([
+    ("sequence", pa.string()),
+    ("frame", pa.int32()),  # 0-based
+    ("x", pa.float32()),  # top-left x, pixels
+    ("y", pa.float32()),
+    ("w", pa.float32()),
+    ("h", pa.float32()),
+    ("visible", pa.bool_()),
+    ("occluded", pa.bool_()),
+    ("out_of_view", pa.bool_()),
+    ("cover", pa.int8()),
+    ("cut_by_image", pa.bool_()),
+])
+
+REJECTS = pa.schema([
+    ("source", pa.string()),
+    ("sequence", pa.string()),
+    ("path", pa.string()),
+    ("line", pa.int32()),  # 1-based, null when the problem is not on one line
+    ("reason", pa.string()),
+])
+
+SEQUENCES_FILE = "sequences.parquet"
+FRAMES_DIR = "frames"
+REJECTS_FILE = "rejects.parquet"
+INFO_FILE = "manifest.json"
+
+
+def frames_file(source: str) -> str:
+    """Relative path of one source's frames partition."""
+    return f"{FRAMES_DIR}/source={source}/part-0.parquet"
+
+
+def conform(table: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Columns in schema order, missing ones filled with nulls, types cast to the schema's."""
+    columns = []
+    for field in schema:
+        if field.name in table.column_names:
+            columns.append(table.column(field.name).cast(field.type))
+        else:
+            columns.append(pa.nulls(table.num_rows, field.type))
+    return pa.Table.from_arrays(columns, schema=schema)

@@ -1,0 +1,15 @@
+"""Dataset readers, one module per official on-disk layout, all with the shape `scan(source, options) -> SourceScan`."""
+
+from collections.abc import Callable
+
+from uoht_data.sources import lasot
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan
+from uoht_data.spec import SourceSpec
+
+Reader = Callable[[SourceSpec, ScanOptions], SourceScan]
+
+READERS: dict[str, Reader] = {
+    "lasot": lasot.scan,
+}
+
+__all__ = ["READERS", "Reader", "Reject", "ScanOptions", "SourceScan"]

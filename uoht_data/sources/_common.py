@@ -1,0 +1,121 @@
+"""The contract every dataset reader follows: `scan(source) -> SourceScan`, plus the shared record types."""
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+# Per-frame flag columns a reader may fill (null where the dataset has no such annotation).
+FLAG_COLUMNS: dict[str, pa.DataType] = {
+    "occluded": pa.bool_(),  # LaSOT full_occlusion.txt, GOT-10k absence.label
+    "out_of_view": pa.bool_(),  # LaSOT out_of_view.txt
+    "cover": pa.int8(),  # GOT-10k cover.label, 0 (fully covered) .. 8 (fully visible)
+    "cut_by_image": pa.bool_(),  # GOT-10k cut_by_image.label
+}
+
+
+@dataclass(frozen=True)
+class Reject:
+    """One thing a reader dropped or downgraded, with where it is and why."""
+
+    sequence: str | None
+    path: str
+    line: int | None
+    reason: str
+
+
+@dataclass
+class VideoSequence:
+    """One video sequence as a reader found it: boxes and flags per frame (0-based frame index)."""
+
+    sequence: str
+    class_name: str | None
+    split: str
+    path_template: str  # relative to the source root, `{frame}` = on-disk frame number
+    frame_base: int  # on-disk number of frame 0 (1 for LaSOT/GOT-10k's 00000001.jpg, 0 for TrackingNet)
+    boxes: np.ndarray  # (n, 4) float32 x, y, w, h
+    visible: np.ndarray  # (n,) bool
+    flags: dict[str, np.ndarray] = field(default_factory=dict)
+    major_class: str | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+@dataclass
+class SourceScan:
+    """What a reader returns: sequence rows and frame rows (frames contiguous per sequence, in sequence order)."""
+
+    sequences: pa.Table
+    frames: pa.Table
+    rejects: list[Reject]
+
+
+Progress = Callable[[int], None]  # called with the number of newly processed items
+
+
+@dataclass(frozen=True)
+class ScanOptions:
+    """How to run a scan: thread count for file I/O and a progress callback."""
+
+    workers: int = 1
+    progress: Progress | None = None
+    set_total: Callable[[int], None] | None = None
+
+
+def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceScan:
+    """Assemble the tables of a video source from its parsed sequences."""
+    counts = np.array([len(s.boxes) for s in sequences], dtype=np.int64)
+    boxes = np.concatenate([s.boxes for s in sequences]) if sequences else np.zeros((0, 4), np.float32)
+    frames: dict[str, pa.Array] = {
+        "sequence": pa.array(np.repeat(np.array([s.sequence for s in sequences], dtype=object), counts), pa.string()),
+        "frame": pa.array(_local_frame_index(counts), pa.int32()),
+        "x": pa.array(boxes[:, 0], pa.float32()),
+        "y": pa.array(boxes[:, 1], pa.float32()),
+        "w": pa.array(boxes[:, 2], pa.float32()),
+        "h": pa.array(boxes[:, 3], pa.float32()),
+        "visible": pa.array(np.concatenate([s.visible for s in sequences]) if sequences else [], pa.bool_()),
+    }
+    for name, dtype in FLAG_COLUMNS.items():
+        if any(name in s.flags for s in sequences):
+            parts = [s.flags[name] if name in s.flags else np.zeros(len(s.boxes)) for s in sequences]
+            frames[name] = pa.array(np.concatenate(parts).astype(dtype.to_pandas_dtype()), dtype)
+    table = pa.table({
+        "sequence": pa.array([s.sequence for s in sequences], pa.string()),
+        "kind": pa.array(["video"] * len(sequences), pa.string()),
+        "class_name": pa.array([s.class_name for s in sequences], pa.string()),
+        "major_class": pa.array([s.major_class for s in sequences], pa.string()),
+        "split": pa.array([s.split for s in sequences], pa.string()),
+        "num_frames": pa.array(counts, pa.int32()),
+        "num_visible": pa.array([int(s.visible.sum()) for s in sequences], pa.int32()),
+        "width": pa.array([s.width for s in sequences], pa.int32()),
+        "height": pa.array([s.height for s in sequences], pa.int32()),
+        "path_template": pa.array([s.path_template for s in sequences], pa.string()),
+        "frame_base": pa.array([s.frame_base for s in sequences], pa.int32()),
+    })
+    return SourceScan(sequences=table, frames=pa.table(frames), rejects=rejects)
+
+
+def _local_frame_index(counts: np.ndarray) -> np.ndarray:
+    """0..n-1 for each sequence, concatenated, without a Python loop."""
+    total = int(counts.sum())
+    starts = np.repeat(np.cumsum(counts) - counts, counts)
+    return np.arange(total, dtype=np.int64) - starts
+
+
+def inside_root(root: Path, relative: str) -> bool:
+    """True when `relative` names a path under `root` (no absolute path, no '..' escape)."""
+    if Path(relative).is_absolute():
+        return False
+    return (root / relative).resolve().is_relative_to(root.resolve())
+
+
+def escape_template(relative: str) -> str:
+    """A literal path usable as a `str.format` template (detection images have no frame number)."""
+    return relative.replace("{", "{{").replace("}", "}}")
+
+
+def visible_from_box(boxes: np.ndarray) -> np.ndarray:
+    """w > 0 and h > 0 (and finite): the box-size part of every dataset's visibility rule."""
+    return np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)

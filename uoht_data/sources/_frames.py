@@ -1,0 +1,60 @@
+"""Checks of the image files behind a video sequence (`verify_images = true`)."""
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from PIL import Image, UnidentifiedImageError
+
+from uoht_data.sources._common import Reject
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """Which frames exist on disk, and the size of the first one (None when unreadable)."""
+
+    present: np.ndarray  # (n,) bool
+    size: tuple[int, int] | None
+    reject: Reject | None  # set when the sequence cannot be used at all
+
+
+def image_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) from the image header, without decoding the pixels; None if unreadable."""
+    try:
+        with Image.open(path) as image:
+            return image.size
+    except (OSError, UnidentifiedImageError):
+        return None
+
+
+def check_frames(root: Path, sequence: str, template: str, base: int, count: int) -> FrameCheck:
+    """List the sequence's image folder once and test frames base..base+count-1 against it."""
+    folder = (root / template.format(frame=base)).parent
+    try:
+        names = set(os.listdir(folder))
+    except OSError:
+        return FrameCheck(np.zeros(count, bool), None, Reject(sequence, str(folder), None, "image folder missing"))
+    present = np.array([Path(template.format(frame=base + i)).name in names for i in range(count)], dtype=bool)
+    if not present.any():
+        return FrameCheck(present, None, Reject(sequence, str(folder), None, "no annotated frame found on disk"))
+    first = root / template.format(frame=base + int(np.argmax(present)))
+    size = image_size(first)
+    if size is None:
+        return FrameCheck(present, None, Reject(sequence, str(first), None, "unreadable image"))
+    return FrameCheck(present, size, None)
+
+
+def check_many(root: Path, jobs: list[tuple[str, str, int, int]], workers: int) -> list[FrameCheck]:
+    """`check_frames` over many sequences, on `workers` threads (the work is file-system bound)."""
+    if workers <= 1:
+        return [check_frames(root, *job) for job in jobs]
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(lambda job: check_frames(root, *job), jobs))
+
+
+def missing_frame_rejects(root: Path, sequence: str, template: str, base: int, present: np.ndarray) -> list[Reject]:
+    """One reject per annotated frame whose file is missing (those frames are kept but marked invisible)."""
+    return [Reject(sequence, str(root / template.format(frame=base + int(i))), None,
+                   "frame missing on disk (kept, marked invisible)") for i in np.flatnonzero(~present)]

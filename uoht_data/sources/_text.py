@@ -1,0 +1,132 @@
+"""Fast, strict parsing of the per-sequence text annotations (box files, 0/1 flag files).
+
+Box files of all sequences of a source are parsed in one pyarrow CSV call over their concatenated bytes (one
+per-file read costs ~1 ms with pandas; one CSV pass over 3.5M rows ~0.3 s). Only when that strict pass fails are
+the files parsed one by one, to name the bad file and line.
+"""
+
+import io
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pacsv
+
+from uoht_data.sources._common import Reject
+
+_BOX_NAMES = ["x", "y", "w", "h"]
+_SPLIT_FIELDS = re.compile(rb"[,\t ]+")
+
+
+@dataclass(frozen=True)
+class BoxFile:
+    """A parsed box file: (n, 4) float32 boxes, or `reject` saying why it could not be used."""
+
+    path: Path
+    boxes: np.ndarray | None
+    reject: Reject | None
+
+
+def _normalise(data: bytes) -> bytes:
+    """Drop CR, stray spaces and trailing blank lines so the CSV pass sees `a,b,c,d\\n` rows."""
+    data = data.replace(b"\r", b"").replace(b" ", b"").replace(b"\t", b",").rstrip(b"\n")
+    return data + b"\n" if data else data
+
+
+def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
+    """Parse `x,y,w,h` files (comma, tab or space separated; CRLF and leading spaces allowed)."""
+    blobs: list[bytes | None] = []
+    results: dict[int, BoxFile] = {}
+    for i, path in enumerate(paths):
+        try:
+            blobs.append(_normalise(path.read_bytes()))
+        except OSError as exc:
+            blobs.append(None)
+            results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
+    good = [i for i, b in enumerate(blobs) if b is not None]
+    counts = np.array([blobs[i].count(b"\n") for i in good], dtype=np.int64)
+    table = _parse_csv(b"".join(blobs[i] for i in good)) if good else None
+    if table is not None and table.num_rows == int(counts.sum()):
+        boxes = np.stack([table.column(n).to_numpy() for n in _BOX_NAMES], axis=1).astype(np.float32)
+        bad_rows = np.flatnonzero(~np.isfinite(boxes).all(axis=1))
+        ends = np.cumsum(counts)
+        bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
+        start = 0
+        for k, i in enumerate(good):
+            stop = int(ends[k])
+            if k in bad_files:
+                results[i] = _parse_slow(paths[i], sequences[i], blobs[i])
+            else:
+                results[i] = BoxFile(paths[i], boxes[start:stop], None)
+            start = stop
+    else:
+        for i in good:
+            results[i] = _parse_slow(paths[i], sequences[i], blobs[i])
+    return [results[i] for i in range(len(paths))]
+
+
+def _parse_csv(data: bytes) -> pa.Table | None:
+    """One strict CSV pass; None when any row is malformed (the caller then finds which)."""
+    try:
+        return pacsv.read_csv(
+            io.BytesIO(data),
+            read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
+            parse_options=pacsv.ParseOptions(delimiter=",", ignore_empty_lines=False),
+            convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in _BOX_NAMES},
+                                                 strings_can_be_null=False, quoted_strings_can_be_null=False),
+        )
+    except pa.ArrowInvalid:
+        return None
+
+
+def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
+    """Line-by-line parse of one file, to report its first bad line."""
+    rows: list[list[float]] = []
+    for number, line in enumerate(data.split(b"\n")[:-1] if data else [], start=1):
+        fields = [f for f in _SPLIT_FIELDS.split(line.strip()) if f]
+        if len(fields) != 4:
+            return BoxFile(path, None, Reject(sequence, str(path), number,
+                                              f"expected 4 fields x,y,w,h, found {len(fields)}"))
+        try:
+            values = [float(f) for f in fields]
+        except ValueError:
+            return BoxFile(path, None, Reject(sequence, str(path), number,
+                                              f"not a number: {line.decode(errors='replace')!r}"))
+        if not all(np.isfinite(values)):
+            return BoxFile(path, None, Reject(sequence, str(path), number,
+                                              f"NaN or infinite value: {line.decode(errors='replace')!r}"))
+        rows.append(values)
+    if not rows:
+        return BoxFile(path, None, Reject(sequence, str(path), None, "empty box file"))
+    return BoxFile(path, np.asarray(rows, dtype=np.float32), None)
+
+
+def read_flags(path: Path, sequence: str, expected: int, separator: bytes) -> tuple[np.ndarray | None, Reject | None]:
+    """Parse a file of small integers (0/1 flags, GOT-10k cover 0-8) separated by `separator` (b',' or b'\\n').
+
+    Returns the int8 values, or a reject when the file is unreadable, malformed, or its length differs from the
+    number of boxes (`expected`).
+    """
+    try:
+        data = path.read_bytes().replace(b"\r", b"").strip()
+    except OSError as exc:
+        return None, Reject(sequence, str(path), None, f"cannot read flag file: {exc.strerror}")
+    if separator == b",":
+        data = data.replace(b"\n", b"").replace(b" ", b"")
+    digits = data.replace(separator, b"")
+    count = data.count(separator) + 1 if data else 0
+    values = np.frombuffer(digits, dtype=np.uint8).astype(np.int16) - ord("0")
+    # Fast path: one digit per field (every official flag file); anything else is parsed to find the bad field.
+    if len(digits) != count or (values.size and (values.min() < 0 or values.max() > 9)):
+        fields = data.split(separator)
+        for index, text in enumerate(fields):
+            if not text.strip().isdigit():
+                line = index + 1 if separator == b"\n" else 1
+                return None, Reject(sequence, str(path), line, f"flag {index + 1} is not an integer: {text[:20]!r}")
+        values = np.array([int(f) for f in fields], dtype=np.int16)
+        count = len(fields)
+    if count != expected:
+        return None, Reject(sequence, str(path), None, f"{count} flags for {expected} boxes")
+    return values.astype(np.int8), None

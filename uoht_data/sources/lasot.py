@@ -1,0 +1,93 @@
+"""LaSOT: `<root>/<cls>/<cls>-<n>/img/00000001.jpg`, `groundtruth.txt`, `full_occlusion.txt`, `out_of_view.txt`.
+
+Visibility is `not full_occlusion and not out_of_view and w > 0 and h > 0`: absence comes from the flag files,
+never from the box (most absent LaSOT frames keep a non-zero box; a box at x = 0 on the image edge is valid).
+Splits: `test` is the official 280-sequence list (package data), `train` every other sequence, `all` both.
+"""
+
+import re
+from importlib import resources
+from pathlib import Path
+
+from uoht_data.errors import SourceError
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
+from uoht_data.sources._frames import check_many, missing_frame_rejects
+from uoht_data.sources._text import read_box_files, read_flags
+from uoht_data.spec import SourceSpec
+
+_SEQUENCE = re.compile(r"(?P<cls>.+)-(?P<n>\d+)")
+IMAGE_TEMPLATE = "{cls}/{seq}/img/{{frame:08d}}.jpg"
+
+
+def test_sequences() -> frozenset[str]:
+    """The official LaSOT test split (280 names)."""
+    text = resources.files("uoht_data").joinpath("data/lasot_testing_set.txt").read_text()
+    return frozenset(line.strip() for line in text.splitlines() if line.strip())
+
+
+def _discover(root: Path, split: str, test: frozenset[str]) -> list[tuple[str, str]]:
+    """(class, sequence) pairs present under root, in class then sequence-number order."""
+    found: list[tuple[str, str, int]] = []
+    for cls_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        for seq_dir in cls_dir.iterdir():
+            match = _SEQUENCE.fullmatch(seq_dir.name)
+            if not (match and match["cls"] == cls_dir.name and seq_dir.is_dir()):
+                continue
+            in_test = seq_dir.name in test
+            if split == "all" or (split == "test") == in_test:
+                found.append((cls_dir.name, seq_dir.name, int(match["n"])))
+    found.sort(key=lambda t: (t[0], t[2]))
+    return [(cls, seq) for cls, seq, _ in found]
+
+
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the split; malformed sequences are left out and recorded."""
+    if not source.root.is_dir():
+        raise SourceError("LaSOT root is not a folder", source.root)
+    test = test_sequences()
+    pairs = _discover(source.root, source.split, test)
+    if options.set_total:
+        options.set_total(len(pairs))
+    seq_dirs = [source.root / cls / seq for cls, seq in pairs]
+    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], [seq for _, seq in pairs])
+    rejects: list[Reject] = []
+    parsed: list[VideoSequence] = []
+    for (cls, seq), seq_dir, box_file in zip(pairs, seq_dirs, box_files, strict=True):
+        if box_file.reject:
+            rejects.append(box_file.reject)
+            continue
+        boxes = box_file.boxes
+        occluded, bad_occ = read_flags(seq_dir / "full_occlusion.txt", seq, len(boxes), b",")
+        out_of_view, bad_oov = read_flags(seq_dir / "out_of_view.txt", seq, len(boxes), b",")
+        if bad_occ or bad_oov:
+            rejects.extend(r for r in (bad_occ, bad_oov) if r)
+            continue
+        visible = visible_from_box(boxes) & (occluded == 0) & (out_of_view == 0)
+        parsed.append(VideoSequence(
+            sequence=seq, class_name=cls, split="test" if seq in test else "train",
+            path_template=IMAGE_TEMPLATE.format(cls=cls, seq=seq), frame_base=1, boxes=boxes, visible=visible,
+            flags={"occluded": occluded.astype(bool), "out_of_view": out_of_view.astype(bool)},
+        ))
+        if options.progress:
+            options.progress(1)
+    if source.verify_images:
+        parsed = _verify(source.root, parsed, rejects, options.workers)
+    return video_scan(parsed, rejects)
+
+
+def _verify(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int) -> list[VideoSequence]:
+    """Drop sequences whose images are unusable; mark single missing frames invisible."""
+    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
+    kept: list[VideoSequence] = []
+    for seq, check in zip(parsed, checks, strict=True):
+        if check.reject:
+            rejects.append(check.reject)
+            continue
+        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
+        seq.visible = seq.visible & check.present
+        seq.width, seq.height = check.size
+        kept.append(seq)
+    return kept
+
+
+__all__ = ["scan", "test_sequences"]

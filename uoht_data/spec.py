@@ -1,0 +1,213 @@
+"""The declarative manifest spec (TOML under `manifests/`): which sources to read, from where, at what weight."""
+
+import os
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from uoht_data.errors import SpecError
+
+KINDS = ("lasot", "got10k", "trackingnet", "coco", "ruod", "fishextend")
+DOMAINS = ("auto", "underwater", "open-air")
+PAIRINGS = ("uoht", "ostrack")
+
+# Splits each kind accepts; TrackingNet's split is a comma list of TRAIN_<k> chunk names instead (or "all").
+SPLITS: dict[str, tuple[str, ...]] = {
+    "lasot": ("train", "test", "all"),
+    "got10k": ("train", "val", "vottrain", "votval", "vottrain-clean", "votval-clean"),
+    "coco": ("train2017", "val2017", "train2014", "val2014"),
+    "ruod": ("train", "test"),
+    "fishextend": ("train", "val", "test"),
+}
+DEFAULT_SPLIT = {"lasot": "train", "got10k": "train", "trackingnet": "all", "coco": "train2017", "ruod": "train",
+                 "fishextend": "train"}
+# UOHT pairs (one image, paper's search-crop augmentations) for the underwater detection sets; OSTrack's elsewhere.
+DEFAULT_PAIRING = {"lasot": "ostrack", "got10k": "ostrack", "trackingnet": "ostrack", "coco": "ostrack",
+                   "ruod": "uoht", "fishextend": "uoht"}
+
+COMMON_KEYS = ("kind", "name", "root", "split", "weight", "domain", "verify_images", "domain_overrides",
+               "underwater_classes", "pairing")
+EXTRA_KEYS: dict[str, tuple[str, ...]] = {
+    "lasot": (),
+    "got10k": (),
+    "trackingnet": ("class_map",),
+    "coco": ("annotations", "images"),
+    "ruod": ("annotations", "images"),
+    "fishextend": ("annotations", "images"),
+}
+TOP_KEYS = ("name", "seed", "sources")
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """One source of a spec, with paths resolved to absolute ones."""
+
+    kind: str
+    name: str
+    root: Path
+    split: str
+    weight: float = 1.0  # OSTrack's DATASETS_RATIO: equal weights in vitb_256_mae_ce_32x4_ep300
+    domain: str = "auto"
+    verify_images: bool = True
+    domain_overrides: Path | None = None
+    underwater_classes: tuple[str, ...] | None = None  # None = the kind's default list (uoht_data.domain)
+    pairing: str = "ostrack"
+    annotations: Path | None = None
+    images: Path | None = None
+    class_map: Path | None = None
+
+    def to_json(self) -> dict[str, object]:
+        """The resolved source as JSON-ready values (for manifest.json)."""
+        out: dict[str, object] = {}
+        for key, value in self.__dict__.items():
+            if isinstance(value, Path):
+                value = str(value)
+            elif isinstance(value, tuple):
+                value = list(value)
+            out[key] = value
+        return out
+
+
+@dataclass(frozen=True)
+class Spec:
+    """A manifest recipe: a name, a seed and its sources."""
+
+    name: str
+    seed: int
+    sources: tuple[SourceSpec, ...]
+    path: Path | None = None
+
+    def to_json(self) -> dict[str, object]:
+        return {"name": self.name, "seed": self.seed, "path": None if self.path is None else str(self.path),
+                "sources": [s.to_json() for s in self.sources]}
+
+    @property
+    def weights(self) -> dict[str, float]:
+        return {s.name: s.weight for s in self.sources}
+
+
+def load_spec(path: str | Path, check_roots: bool = True) -> Spec:
+    """Read and validate a spec file; every problem is a `SpecError` naming the file, the key and what is allowed."""
+    path = Path(path).resolve()
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SpecError("spec file not found", path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"not valid TOML: {exc}", path) from None
+    return parse_spec(raw, path, check_roots=check_roots)
+
+
+def parse_spec(raw: dict[str, object], path: Path, check_roots: bool = True) -> Spec:
+    """Validate an already-parsed spec table; relative paths resolve against `path`'s folder."""
+    _check_keys(raw, TOP_KEYS, path, "top level")
+    name = raw.get("name", path.stem)
+    seed = raw.get("seed", 0)
+    if not isinstance(name, str) or not name:
+        raise SpecError("key 'name' must be a non-empty string", path)
+    if not isinstance(seed, int) or isinstance(seed, bool):
+        raise SpecError(f"key 'seed' must be an integer, got {seed!r}", path)
+    entries = raw.get("sources")
+    if not isinstance(entries, list) or not entries:
+        raise SpecError("needs at least one [[sources]] table", path)
+    sources: list[SourceSpec] = []
+    for index, entry in enumerate(entries):
+        if not isinstance(entry, dict):
+            raise SpecError(f"sources[{index}] must be a table", path)
+        sources.append(_parse_source(entry, index, path, check_roots))
+    names = [s.name for s in sources]
+    for dup in sorted({n for n in names if names.count(n) > 1}):
+        raise SpecError(f"duplicate source name {dup!r}: give each [[sources]] a unique 'name'", path)
+    return Spec(name=name, seed=seed, sources=tuple(sources), path=path)
+
+
+def _check_keys(table: dict[str, object], allowed: tuple[str, ...], path: Path, where: str) -> None:
+    for key in table:
+        if key not in allowed:
+            raise SpecError(f"unknown key {key!r} in {where}; allowed: {', '.join(allowed)}", path)
+
+
+def _parse_source(entry: dict[str, object], index: int, path: Path, check_roots: bool) -> SourceSpec:
+    where = f"sources[{index}]"
+    kind = entry.get("kind")
+    if kind not in KINDS:
+        raise SpecError(f"{where}.kind = {kind!r} is not a known kind; allowed: {', '.join(KINDS)}", path)
+    _check_keys(entry, COMMON_KEYS + EXTRA_KEYS[kind], path, f"{where} (kind {kind!r})")
+    name = _typed(entry, "name", str, kind, path, where)
+    if not re.fullmatch(r"[A-Za-z0-9_.\-]+", name):
+        raise SpecError(f"{where}.name = {name!r}: use letters, digits, '_', '-', '.'", path)
+    if "root" not in entry:
+        raise SpecError(f"{where} ({name}) needs key 'root'", path)
+    root = _resolve(_typed(entry, "root", str, "", path, where), path, f"{where}.root")
+    if check_roots and not root.is_dir():
+        raise SpecError(f"{where}.root: source {name!r} root {root} does not exist or is not a folder", path)
+    split = _typed(entry, "split", str, DEFAULT_SPLIT[kind], path, where)
+    if kind in SPLITS and split not in SPLITS[kind]:
+        raise SpecError(f"{where}.split = {split!r} for kind {kind!r}; allowed: {', '.join(SPLITS[kind])}", path)
+    if kind == "trackingnet" and split != "all" and not re.fullmatch(r"TRAIN_\d+(,TRAIN_\d+)*", split):
+        raise SpecError(f"{where}.split = {split!r}: 'all' or comma-separated chunks like 'TRAIN_0,TRAIN_1'", path)
+    weight = entry.get("weight", 1.0)
+    if isinstance(weight, bool) or not isinstance(weight, int | float) or weight < 0:
+        raise SpecError(f"{where}.weight must be a number >= 0, got {weight!r}", path)
+    domain = _typed(entry, "domain", str, "auto", path, where)
+    if domain not in DOMAINS:
+        raise SpecError(f"{where}.domain = {domain!r}; allowed: {', '.join(DOMAINS)}", path)
+    pairing = _typed(entry, "pairing", str, DEFAULT_PAIRING[kind], path, where)
+    if pairing not in PAIRINGS:
+        raise SpecError(f"{where}.pairing = {pairing!r}; allowed: {', '.join(PAIRINGS)}", path)
+    classes = entry.get("underwater_classes")
+    if classes is not None and (not isinstance(classes, list) or not all(isinstance(c, str) for c in classes)):
+        raise SpecError(f"{where}.underwater_classes must be a list of class names", path)
+    overrides = _optional_path(entry, "domain_overrides", root, path, where, must_exist=check_roots)
+    class_map = entry.get("class_map")
+    if class_map == "builtin":
+        class_map_path: Path | None = Path(__file__).parent / "data" / "trackingnet_classmap.txt"
+    else:
+        class_map_path = _optional_path(entry, "class_map", root, path, where, must_exist=check_roots)
+    return SourceSpec(
+        kind=kind, name=name, root=root, split=split, weight=float(weight), domain=domain,
+        verify_images=_typed(entry, "verify_images", bool, True, path, where),
+        domain_overrides=overrides,
+        underwater_classes=None if classes is None else tuple(classes),
+        pairing=pairing,
+        annotations=_optional_path(entry, "annotations", root, path, where, must_exist=False),
+        images=_optional_path(entry, "images", root, path, where, must_exist=False),
+        class_map=class_map_path,
+    )
+
+
+def _typed(entry: dict[str, object], key: str, typ: type, default: object, path: Path, where: str):  # noqa: ANN202
+    value = entry.get(key, default)
+    if not isinstance(value, typ):
+        raise SpecError(f"{where}.{key} must be a {typ.__name__}, got {value!r}", path)
+    return value
+
+
+def _resolve(text: str, spec_path: Path, key: str, base: Path | None = None) -> Path:
+    """Expand ${VAR} and resolve a relative path against `base` (default: the spec's folder)."""
+
+    def expand(match: re.Match[str]) -> str:
+        var = match.group(1)
+        if var not in os.environ:
+            raise SpecError(f"{key}: environment variable ${{{var}}} is not set", spec_path)
+        return os.environ[var]
+
+    expanded = Path(_VAR.sub(expand, text)).expanduser()
+    return (expanded if expanded.is_absolute() else (base or spec_path.parent) / expanded).resolve()
+
+
+def _optional_path(entry: dict[str, object], key: str, root: Path, spec_path: Path, where: str,
+                   must_exist: bool) -> Path | None:
+    """A path option; relative paths resolve against the source root (a dataset's own files live there)."""
+    if key not in entry:
+        return None
+    value = _typed(entry, key, str, "", spec_path, where)
+    resolved = _resolve(value, spec_path, f"{where}.{key}", base=root)
+    if must_exist and not resolved.exists():
+        raise SpecError(f"{where}.{key}: {resolved} does not exist", spec_path)
+    return resolved
+
+
+__all__ = ["KINDS", "DOMAINS", "SPLITS", "SourceSpec", "Spec", "load_spec", "parse_spec"]

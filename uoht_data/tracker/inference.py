@@ -1,0 +1,150 @@
+"""OSTrack's test-time step: crop around the last box, run the model, window the score map, map the box back.
+
+Pure functions plus a small stateful `Tracker`; motion-based post-processing (MBPP) lives in `uoht_data.mbpp`
+and works on the raw maps `Tracker.track` returns. Boxes are x, y, w, h in image pixels unless named otherwise.
+"""
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+from torch import Tensor
+
+from uoht_data.tracker.model import OSTrack, cal_bbox, centre_template_mask
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB, the statistics OSTrack's preprocessor normalises with
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    """Test-time settings; defaults from OSTrack's vitb_256_mae_ce_32x4_ep300.yaml and its `ostrack` tracker."""
+
+    template_factor: float = 2.0  # OSTrack TEST.TEMPLATE_FACTOR
+    template_size: int = 128  # OSTrack TEST.TEMPLATE_SIZE
+    search_factor: float = 4.0  # OSTrack TEST.SEARCH_FACTOR
+    search_size: int = 256  # OSTrack TEST.SEARCH_SIZE
+    box_margin: float = 10.0  # OSTrack tracker: clip_box(..., margin=10)
+    use_window: bool = True  # OSTrack tracker: Hanning window on the score map before the argmax
+
+
+def sample_target(
+    image: np.ndarray, box: Sequence[float], search_area_factor: float, output_sz: int
+) -> tuple[np.ndarray, float]:
+    """Crop a square of side ceil(sqrt(w h) * factor) centred on `box`, resized to `output_sz`, zero-padded.
+
+    One `cv2.warpAffine` does crop, pad and resize. Returns the crop and the resize factor
+    (output_sz / crop side). Unlike OSTrack the crop origin is not rounded to whole pixels, so that
+    `map_box_back` is its exact inverse.
+    """
+    x, y, w, h = (float(v) for v in box)
+    crop_sz = math.ceil(math.sqrt(max(w, 0.0) * max(h, 0.0)) * search_area_factor)
+    if crop_sz < 1:
+        raise ValueError(f"box {tuple(box)} is too small to crop (side {crop_sz} px)")
+    scale = output_sz / crop_sz
+    x1, y1 = x + 0.5 * w - 0.5 * crop_sz, y + 0.5 * h - 0.5 * crop_sz
+    # Box coordinates (pixel i spans [i, i+1]) map by u = scale * (X - x1); OpenCV works in pixel centres.
+    matrix = np.array([[scale, 0.0, scale * (0.5 - x1) - 0.5], [0.0, scale, scale * (0.5 - y1) - 0.5]])
+    crop = cv2.warpAffine(
+        image, matrix, (output_sz, output_sz), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
+    return crop, scale
+
+
+def hann_window(feat_sz: int) -> np.ndarray:
+    """OSTrack's centred 2D cosine window: outer product of np.hanning(feat_sz + 2) without its zero ends.
+
+    (Plain np.hanning(feat_sz) would zero the border cells, so a target at the crop edge could never win.)
+    """
+    w = np.hanning(feat_sz + 2)[1:-1]
+    return np.outer(w, w).astype(np.float32)
+
+
+def map_box_back(
+    pred_box_normalised: Sequence[float], prev_box: Sequence[float], resize_factor: float, search_size: int
+) -> list[float]:
+    """Predicted cx, cy, w, h normalised to the search crop -> x, y, w, h in the image the crop came from.
+
+    The crop was centred on `prev_box` with side search_size / resize_factor.
+    """
+    cx, cy, w, h = (float(v) * search_size / resize_factor for v in pred_box_normalised)
+    px, py, pw, ph = (float(v) for v in prev_box)
+    half_side = 0.5 * search_size / resize_factor
+    cx_img = cx + (px + 0.5 * pw - half_side)
+    cy_img = cy + (py + 0.5 * ph - half_side)
+    return [cx_img - 0.5 * w, cy_img - 0.5 * h, w, h]
+
+
+def clip_box(box: Sequence[float], height: int, width: int, margin: float = 10.0) -> list[float]:
+    """Keep a box inside the image with at least `margin` px of it visible and each side >= `margin` (OSTrack)."""
+    x1, y1, w, h = (float(v) for v in box)
+    x2, y2 = x1 + w, y1 + h
+    x1 = min(max(0.0, x1), width - margin)
+    x2 = min(max(margin, x2), width)
+    y1 = min(max(0.0, y1), height - margin)
+    y2 = min(max(margin, y2), height)
+    return [x1, y1, max(margin, x2 - x1), max(margin, y2 - y1)]
+
+
+def image_to_tensor(crop: np.ndarray, device: torch.device | str = "cpu") -> Tensor:
+    """(H, W, 3) uint8 RGB crop -> (1, 3, H, W) float tensor normalised with ImageNet mean and std."""
+    t = torch.from_numpy(np.ascontiguousarray(crop)).to(device=device, dtype=torch.float32).permute(2, 0, 1)[None]
+    mean = torch.tensor(IMAGENET_MEAN, device=device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=device).view(1, 3, 1, 1)
+    return (t / 255.0 - mean) / std
+
+
+class Tracker:
+    """Single-object tracking with a trained `OSTrack`: `initialize` on the first frame, then `track` each frame.
+
+    Frames are (H, W, 3) uint8 RGB arrays (convert OpenCV's BGR first). The template is cropped once from the
+    first frame (OSTrack does not update it). The model is moved to `device` and put in eval mode.
+    """
+
+    def __init__(self, model: OSTrack, params: TrackingParams = TrackingParams(), device: str = "cpu") -> None:
+        self.model = model.to(device).eval()
+        self.params = params
+        self.device = torch.device(device)
+        self.window = torch.from_numpy(hann_window(model.cfg.feat_sz)).to(self.device)[None, None]
+        self.template: Tensor | None = None
+        self.template_mask: Tensor | None = None
+        self.state: list[float] = []
+
+    def initialize(self, image: np.ndarray, box: Sequence[float]) -> None:
+        """Crop the template around the first frame's ground-truth `box` (x, y, w, h)."""
+        crop, _ = sample_target(image, box, self.params.template_factor, self.params.template_size)
+        self.template = image_to_tensor(crop, self.device)
+        has_ce = bool(self.model.cfg.ce_loc)
+        self.template_mask = centre_template_mask(1, self.model.cfg.template_feat_sz, self.device) if has_ce else None
+        self.state = [float(v) for v in box]
+
+    @torch.no_grad()
+    def track(self, image: np.ndarray) -> tuple[list[float], dict[str, object]]:
+        """Locate the target in `image`; returns the new box and the raw outputs for post-processing.
+
+        The outputs hold the model's `score_map`, `size_map`, `offset_map` (1, C, S, S), the `response` the box
+        was taken from (windowed score map), `prev_box` (the crop's centre box) and `resize_factor`, so that
+        other candidates of the maps can be mapped back with `map_box_back`.
+        """
+        if self.template is None:
+            raise RuntimeError("Tracker.track called before initialize")
+        height, width = image.shape[:2]
+        crop, resize_factor = sample_target(image, self.state, self.params.search_factor, self.params.search_size)
+        out = self.model(self.template, image_to_tensor(crop, self.device), template_mask=self.template_mask)
+        response = out["score_map"] * self.window if self.params.use_window else out["score_map"]
+        box = cal_bbox(response, out["size_map"], out["offset_map"])[0].tolist()
+        prev_box = self.state
+        mapped = map_box_back(box, prev_box, resize_factor, self.params.search_size)
+        self.state = clip_box(mapped, height, width, self.params.box_margin)
+        raw = {
+            "score_map": out["score_map"],
+            "size_map": out["size_map"],
+            "offset_map": out["offset_map"],
+            "response": response,
+            "prev_box": prev_box,
+            "resize_factor": resize_factor,
+        }
+        return list(self.state), raw
