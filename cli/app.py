@@ -2,7 +2,7 @@
 
 import typer
 
-from uoht_cli import build
+from uoht_cli import build, stats
 from uoht_cli import score as score_cli
 
 app = typer.Typer(
@@ -16,6 +16,7 @@ app = typer.Typer(
 # Explicit registration, one line per stage (no plugin discovery).
 app.command("build-manifest")(build.build_manifest_command)
 app.command("score")(score_cli.score_command)
+app.command("stats")(stats.stats_command)
 
 
 def main() -> None:

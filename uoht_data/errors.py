@@ -29,6 +29,10 @@ class ManifestError(UohtError):
     """A built manifest folder is missing, incomplete or inconsistent."""
 
 
+class SamplingError(UohtError):
+    """Sampling weights or eligibility are unusable: bad weights string, unknown source, nothing left to draw."""
+
+
 class BenchmarkError(UohtError):
     """A benchmark root, sequence or result file is missing or malformed."""
 

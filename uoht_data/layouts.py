@@ -97,3 +97,46 @@ def write_coco_dataset(root: Path, annotation_file: str, image_dir: str, images:
     payload = {"images": image_rows, "annotations": ann_rows, "categories": categories, **(extra or {})}
     path.write_text(json.dumps(payload), encoding="utf-8")
     return path
+
+
+def write_got10k_list(root: Path, folder: str, names: Sequence[str]) -> Path:
+    """`<root>/<folder>/list.txt`: the split's sequence names, one per line, in the order given."""
+    path = root / folder / "list.txt"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("".join(f"{name}\n" for name in names))
+    return path
+
+
+def write_got10k_sequence(root: Path, folder: str, sequence: str, boxes: np.ndarray,
+                          absence: Sequence[int] | None = None, cover: Sequence[int] | None = None,
+                          cut_by_image: Sequence[int] | None = None, meta: dict[str, str] | None = None,
+                          images: Sequence[np.ndarray] | None = None) -> Path:
+    """`<root>/<folder>/<sequence>/`: groundtruth.txt, the three one-value-per-line .label files, meta_info.ini.
+
+    Flags default to present (absence 0), fully visible (cover 8) and not cut. `meta` is written in the given key
+    order under the official `[METAINFO]` header; None writes no meta_info.ini. Images become 00000001.jpg...
+    """
+    seq_dir = root / folder / sequence
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    n = len(boxes)
+    _write_boxes(seq_dir / "groundtruth.txt", boxes, fmt="%.4f")
+    for name, values, default in (("absence.label", absence, 0), ("cover.label", cover, 8),
+                                  ("cut_by_image.label", cut_by_image, 0)):
+        flags = np.full(n, default, dtype=int) if values is None else np.asarray(values, dtype=int)
+        (seq_dir / name).write_text("".join(f"{v}\n" for v in flags))
+    if meta is not None:
+        (seq_dir / "meta_info.ini").write_text("[METAINFO]\n" + "".join(f"{k}: {v}\n" for k, v in meta.items()))
+    if images is not None:
+        _write_images(seq_dir, images, "{:08d}.jpg", first=1)
+    return seq_dir
+
+
+def write_trackingnet_sequence(root: Path, chunk: str, sequence: str, boxes: np.ndarray,
+                               images: Sequence[np.ndarray] | None = None) -> Path:
+    """`<root>/<chunk>/anno/<sequence>.txt` (x,y,w,h floats) and `<chunk>/frames/<sequence>/0.jpg, 1.jpg...`."""
+    anno = root / chunk / "anno" / f"{sequence}.txt"
+    anno.parent.mkdir(parents=True, exist_ok=True)
+    _write_boxes(anno, boxes, fmt="%.2f")
+    if images is not None:
+        _write_images(root / chunk / "frames" / sequence, images, "{}.jpg", first=0)
+    return anno

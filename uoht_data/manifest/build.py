@@ -156,7 +156,8 @@ def _write(folder: Path, spec: Spec, scans: list[tuple[SourceSpec, SourceScan]],
         path = folder / schema.frames_file(source.name)
         path.parent.mkdir(parents=True)
         # Dictionary encoding only for the repeated sequence names; float boxes compress better plain + zstd.
-        pq.write_table(scan.frames, path, compression="zstd", use_dictionary=["sequence"])
+        pq.write_table(scan.frames, path, compression="zstd", use_dictionary=["sequence"],
+                       write_statistics=["sequence", "frame"])
     pq.write_table(rejects, folder / schema.REJECTS_FILE, compression="zstd")
     info = {
         "format_version": schema.FORMAT_VERSION,

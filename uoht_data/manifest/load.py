@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
+from uoht_data.manifest._arrow import to_numpy
 
 
 class Manifest:
@@ -45,19 +46,25 @@ class Manifest:
 
     def column(self, name: str) -> np.ndarray:
         """One sequence column as numpy (strings as an object array), cached."""
-        return self._columns.setdefault(name, self.sequences.column(name).to_numpy(zero_copy_only=False))
+        if name not in self._columns:
+            self._columns[name] = to_numpy(self.sequences.column(name))
+        return self._columns[name]
 
     @cached_property
     def frames(self) -> pa.Table:
-        """All frames, source partitions concatenated in manifest.json's source order."""
-        parts = []
-        for name in self.info["sources"]:
-            path = self.root / schema.frames_file(name)
-            if not path.exists():
-                raise ManifestError("frames partition missing", path)
-            table = pq.ParquetFile(path).read()
-            parts.append(table.append_column("source", pa.array([name] * table.num_rows, pa.string())))
-        return pa.concat_tables(parts)
+        """All frames, source partitions concatenated in manifest.json's source order.
+
+        The `source` partition key is not a column here (use `frame_offsets` with `sequences`, or read
+        DIR/frames with hive partitioning, e.g. `pyarrow.dataset` or DuckDB); adding it would cost a pandas import.
+        """
+        return pa.concat_tables([self.frames_of(name) for name in self.info["sources"]])
+
+    def frames_of(self, source: str) -> pa.Table:
+        """One source's frames partition."""
+        path = self.root / schema.frames_file(source)
+        if not path.exists():
+            raise ManifestError("frames partition missing", path)
+        return pq.ParquetFile(path).read()
 
     @cached_property
     def frame_offsets(self) -> np.ndarray:
@@ -74,11 +81,11 @@ class Manifest:
     @cached_property
     def _boxes(self) -> np.ndarray:
         frames = self.frames
-        return np.stack([frames.column(c).to_numpy() for c in ("x", "y", "w", "h")], axis=1)
+        return np.stack([to_numpy(frames.column(c)) for c in ("x", "y", "w", "h")], axis=1)
 
     @cached_property
     def _visible(self) -> np.ndarray:
-        return self.frames.column("visible").to_numpy(zero_copy_only=False)
+        return to_numpy(self.frames.column("visible"))
 
     def _slice(self, index: int) -> slice:
         start = int(self.frame_offsets[index])

@@ -28,7 +28,7 @@ SEQUENCES = pa.schema([
 ])
 
 FRAMES = pa.schema([
-    ("sequence", pa.string()),
+    ("sequence", pa.dictionary(pa.int32(), pa.string())),
     ("frame", pa.int32()),  # 0-based
     ("x", pa.float32()),  # top-left x, pixels
     ("y", pa.float32()),

@@ -69,7 +69,10 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
     counts = np.array([len(s.boxes) for s in sequences], dtype=np.int64)
     boxes = np.concatenate([s.boxes for s in sequences]) if sequences else np.zeros((0, 4), np.float32)
     frames: dict[str, pa.Array] = {
-        "sequence": pa.array(np.repeat(np.array([s.sequence for s in sequences], dtype=object), counts), pa.string()),
+        # Dictionary-encoded: one string per sequence, not per frame (3.5M strings would dominate the build).
+        "sequence": pa.DictionaryArray.from_arrays(pa.array(np.repeat(np.arange(len(sequences), dtype=np.int32),
+                                                                      counts)),
+                                                   pa.array([s.sequence for s in sequences], pa.string())),
         "frame": pa.array(_local_frame_index(counts), pa.int32()),
         "x": pa.array(boxes[:, 0], pa.float32()),
         "y": pa.array(boxes[:, 1], pa.float32()),

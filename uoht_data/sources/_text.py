@@ -6,7 +6,6 @@ the files parsed one by one, to name the bad file and line.
 """
 
 import io
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,10 +13,10 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+from uoht_data.manifest._arrow import to_numpy
 from uoht_data.sources._common import Reject
 
 _BOX_NAMES = ["x", "y", "w", "h"]
-_SPLIT_FIELDS = re.compile(rb"[,\t ]+")
 
 
 @dataclass(frozen=True)
@@ -30,8 +29,15 @@ class BoxFile:
 
 
 def _normalise(data: bytes) -> bytes:
-    """Drop CR, stray spaces and trailing blank lines so the CSV pass sees `a,b,c,d\\n` rows."""
-    data = data.replace(b"\r", b"").replace(b" ", b"").replace(b"\t", b",").rstrip(b"\n")
+    """Drop CR and trailing blank lines so the CSV pass sees `a,b,c,d\\n` rows.
+
+    Comma files keep their padding spaces (the CSV reader trims them, and `12 34` stays an error rather than
+    becoming 1234); files without a comma are whitespace-separated and get their runs of spaces/tabs turned
+    into single commas.
+    """
+    data = data.replace(b"\r", b"").rstrip(b" \t\n")
+    if data and b"," not in data:
+        data = b"\n".join(b",".join(line.split()) for line in data.split(b"\n"))
     return data + b"\n" if data else data
 
 
@@ -49,7 +55,7 @@ def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
     counts = np.array([blobs[i].count(b"\n") for i in good], dtype=np.int64)
     table = _parse_csv(b"".join(blobs[i] for i in good)) if good else None
     if table is not None and table.num_rows == int(counts.sum()):
-        boxes = np.stack([table.column(n).to_numpy() for n in _BOX_NAMES], axis=1).astype(np.float32)
+        boxes = np.stack([to_numpy(table.column(n)) for n in _BOX_NAMES], axis=1).astype(np.float32, copy=False)
         bad_rows = np.flatnonzero(~np.isfinite(boxes).all(axis=1))
         ends = np.cumsum(counts)
         bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
@@ -68,24 +74,30 @@ def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
 
 
 def _parse_csv(data: bytes) -> pa.Table | None:
-    """One strict CSV pass; None when any row is malformed (the caller then finds which)."""
-    try:
-        return pacsv.read_csv(
-            io.BytesIO(data),
-            read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
-            parse_options=pacsv.ParseOptions(delimiter=",", ignore_empty_lines=False),
-            convert_options=pacsv.ConvertOptions(column_types={n: pa.float64() for n in _BOX_NAMES},
-                                                 strings_can_be_null=False, quoted_strings_can_be_null=False),
-        )
-    except pa.ArrowInvalid:
-        return None
+    """One strict CSV pass; None when any row is malformed (the caller then finds which).
+
+    Integer boxes (LaSOT) parse ~1.4x faster as int32; float files fail that at their first block and are re-read
+    as float32, the manifest's box type.
+    """
+    for column_type in (pa.int32(), pa.float32()):
+        try:
+            return pacsv.read_csv(
+                io.BytesIO(data),
+                read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
+                parse_options=pacsv.ParseOptions(delimiter=",", ignore_empty_lines=False),
+                convert_options=pacsv.ConvertOptions(column_types={n: column_type for n in _BOX_NAMES},
+                                                     strings_can_be_null=False, quoted_strings_can_be_null=False),
+            )
+        except pa.ArrowInvalid:
+            continue
+    return None
 
 
 def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
     """Line-by-line parse of one file, to report its first bad line."""
     rows: list[list[float]] = []
     for number, line in enumerate(data.split(b"\n")[:-1] if data else [], start=1):
-        fields = [f for f in _SPLIT_FIELDS.split(line.strip()) if f]
+        fields = line.split(b",") if line.strip() else []  # as the CSV pass: commas only, padding trimmed
         if len(fields) != 4:
             return BoxFile(path, None, Reject(sequence, str(path), number,
                                               f"expected 4 fields x,y,w,h, found {len(fields)}"))
@@ -106,7 +118,7 @@ def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
 def read_flags(path: Path, sequence: str, expected: int, separator: bytes) -> tuple[np.ndarray | None, Reject | None]:
     """Parse a file of small integers (0/1 flags, GOT-10k cover 0-8) separated by `separator` (b',' or b'\\n').
 
-    Returns the int8 values, or a reject when the file is unreadable, malformed, or its length differs from the
+    Returns the uint8 values, or a reject when the file is unreadable, malformed, or its length differs from the
     number of boxes (`expected`).
     """
     try:
@@ -117,16 +129,16 @@ def read_flags(path: Path, sequence: str, expected: int, separator: bytes) -> tu
         data = data.replace(b"\n", b"").replace(b" ", b"")
     digits = data.replace(separator, b"")
     count = data.count(separator) + 1 if data else 0
-    values = np.frombuffer(digits, dtype=np.uint8).astype(np.int16) - ord("0")
+    values = np.frombuffer(digits, dtype=np.uint8) - np.uint8(ord("0"))  # bytes below '0' wrap to > 9
     # Fast path: one digit per field (every official flag file); anything else is parsed to find the bad field.
-    if len(digits) != count or (values.size and (values.min() < 0 or values.max() > 9)):
+    if len(digits) != count or (values.size and values.max() > 9):
         fields = data.split(separator)
         for index, text in enumerate(fields):
             if not text.strip().isdigit():
                 line = index + 1 if separator == b"\n" else 1
                 return None, Reject(sequence, str(path), line, f"flag {index + 1} is not an integer: {text[:20]!r}")
-        values = np.array([int(f) for f in fields], dtype=np.int16)
+        values = np.array([min(int(f), 255) for f in fields], dtype=np.uint8)
         count = len(fields)
     if count != expected:
         return None, Reject(sequence, str(path), None, f"{count} flags for {expected} boxes")
-    return values.astype(np.int8), None
+    return values, None

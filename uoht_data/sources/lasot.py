@@ -66,7 +66,7 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
         parsed.append(VideoSequence(
             sequence=seq, class_name=cls, split="test" if seq in test else "train",
             path_template=IMAGE_TEMPLATE.format(cls=cls, seq=seq), frame_base=1, boxes=boxes, visible=visible,
-            flags={"occluded": occluded.astype(bool), "out_of_view": out_of_view.astype(bool)},
+            flags={"occluded": occluded != 0, "out_of_view": out_of_view != 0},
         ))
         if options.progress:
             options.progress(1)

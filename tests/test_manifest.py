@@ -1,0 +1,100 @@
+"""Manifest build and load: schema, atomic replacement, safety of the output folder, zero-copy slices."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from conftest import write_spec
+
+from uoht_data.errors import ManifestError, SourceError
+from uoht_data.layouts import write_lasot_sequence
+from uoht_data.manifest.build import StrictBuildError, build_manifest
+from uoht_data.manifest.load import load_manifest
+from uoht_data.spec import load_spec
+
+
+def _two_sources(tmp_path: Path) -> Path:
+    for name, count in (("a", 3), ("b", 2)):
+        for k in range(count):
+            boxes = np.array([[k, k + 1, 10 + k, 20 + name.count("b")]] * (5 + k), dtype=float)
+            write_lasot_sequence(tmp_path / name, f"bird-{k + 1}", boxes)
+    body = "".join(f'[[sources]]\nkind = "lasot"\nname = "{n}"\nroot = "{tmp_path / n}"\nsplit = "all"\n'
+                   f"verify_images = false\nweight = {w}\n" for n, w in (("a", 1), ("b", 3)))
+    return write_spec(tmp_path / "spec.toml", body)
+
+
+def test_layout_schema_and_slices(tmp_path: Path) -> None:
+    result = build_manifest(load_spec(_two_sources(tmp_path)), tmp_path / "m")
+    out = tmp_path / "m"
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*.parquet")) == [
+        "frames/source=a/part-0.parquet", "frames/source=b/part-0.parquet", "rejects.parquet", "sequences.parquet"]
+    info = json.loads((out / "manifest.json").read_text())
+    assert info["sources"]["b"]["weight"] == 3.0 and info["sources"]["a"]["sequences"] == 3
+    assert info["spec"]["name"] == "test" and "uoht_version" in info and "created" in info
+    meta = pq.ParquetFile(out / "frames/source=a/part-0.parquet").metadata
+    columns = {meta.schema.column(i).name: meta.row_group(0).column(i) for i in range(meta.num_columns)}
+    assert columns["x"].compression == "ZSTD"
+    assert not any("DICT" in e for e in columns["x"].encodings)  # no dictionary on float columns
+    m = load_manifest(out)
+    assert m.weights == {"a": 1.0, "b": 3.0} and len(m) == 5
+    assert [s.frames for s in result.summaries] == [5 + 6 + 7, 5 + 6]
+    index = m.find("b", "bird-2")
+    boxes = m.boxes(index)
+    assert boxes.tolist() == [[1, 2, 11, 21]] * 6
+    assert boxes.base is not None and boxes.base is m.boxes(m.find("a", "bird-1")).base  # views of one array
+    assert m.frame_path(index, 5) == tmp_path / "b" / "bird" / "bird-2" / "img" / "00000006.jpg"
+
+
+def test_failed_build_leaves_earlier_manifest(tmp_path: Path) -> None:
+    spec_path = _two_sources(tmp_path)
+    build_manifest(load_spec(spec_path), tmp_path / "m")
+    before = {p: p.read_bytes() for p in (tmp_path / "m").rglob("*") if p.is_file()}
+    spec = load_spec(spec_path)
+    for child in (tmp_path / "b").iterdir():  # source b becomes unreadable as a whole
+        child.rename(tmp_path / f"moved-{child.name}")
+    (tmp_path / "b").rmdir()
+    with pytest.raises(SourceError):
+        build_manifest(spec, tmp_path / "m")
+    assert {p: p.read_bytes() for p in (tmp_path / "m").rglob("*") if p.is_file()} == before
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".m.")] == []  # no temporary left behind
+
+
+def test_strict_raises_and_writes_nothing(tmp_path: Path) -> None:
+    spec_path = _two_sources(tmp_path)
+    (tmp_path / "a" / "bird" / "bird-1" / "groundtruth.txt").write_text("1,2,3,4\n1,2\n")
+    with pytest.raises(StrictBuildError, match=r"groundtruth.txt:2"):
+        build_manifest(load_spec(spec_path), tmp_path / "m", strict=True)
+    assert not (tmp_path / "m").exists()
+
+
+def test_refuses_to_replace_a_folder_that_is_not_a_manifest(tmp_path: Path) -> None:
+    precious = tmp_path / "m"
+    precious.mkdir()
+    (precious / "thesis.tex").write_text("years of work")
+    with pytest.raises(ManifestError, match="not a uoht manifest"):
+        build_manifest(load_spec(_two_sources(tmp_path)), precious)
+    assert (precious / "thesis.tex").read_text() == "years of work"
+
+
+def test_load_errors(tmp_path: Path) -> None:
+    with pytest.raises(ManifestError, match="no manifest.json"):
+        load_manifest(tmp_path)
+    (tmp_path / "manifest.json").write_text("{")
+    with pytest.raises(ManifestError, match="broken manifest.json"):
+        load_manifest(tmp_path)
+
+
+def test_domain_overrides_and_class_lists(tmp_path: Path) -> None:
+    root = tmp_path / "LaSOT"
+    for name in ("turtle-1", "turtle-2", "crab-1", "bird-1"):
+        write_lasot_sequence(root, name, np.array([[1, 1, 5, 5]] * 3, dtype=float))
+    (root / "domains.txt").write_text("# land turtle\nturtle-2,open-air\nbird-1\tunderwater\n")
+    spec = write_spec(tmp_path / "s.toml", f'[[sources]]\nkind = "lasot"\nroot = "{root}"\nsplit = "all"\n'
+                                           'verify_images = false\ndomain_overrides = "domains.txt"\n'
+                                           'underwater_classes = ["turtle"]\n')
+    build_manifest(load_spec(spec), tmp_path / "m")
+    m = load_manifest(tmp_path / "m")
+    assert dict(zip(m.column("sequence"), m.column("domain"), strict=True)) == {
+        "bird-1": "underwater", "crab-1": "open-air", "turtle-1": "underwater", "turtle-2": "open-air"}

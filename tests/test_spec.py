@@ -1,0 +1,63 @@
+"""Spec parsing: every mistake is a SpecError naming the file, the key and what is allowed."""
+
+from pathlib import Path
+
+import pytest
+from conftest import write_spec
+
+from uoht_data.errors import SpecError
+from uoht_data.spec import KINDS, load_spec
+
+MANIFESTS = Path(__file__).resolve().parents[1] / "manifests"
+
+
+def _root(tmp_path: Path) -> Path:
+    (tmp_path / "LaSOT").mkdir(exist_ok=True)
+    return tmp_path / "LaSOT"
+
+
+def test_defaults_env_expansion_and_relative_roots(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    _root(tmp_path)
+    (tmp_path / "coco").mkdir()
+    monkeypatch.setenv("UOHT_DATA", str(tmp_path))
+    spec = load_spec(write_spec(tmp_path / "s.toml", '[[sources]]\nkind = "lasot"\nroot = "${UOHT_DATA}/LaSOT"\n'
+                                                      '[[sources]]\nkind = "coco"\nroot = "coco"\nweight = 2\n'))
+    lasot, coco = spec.sources
+    assert (lasot.name, lasot.root, lasot.split, lasot.weight, lasot.pairing) == (
+        "lasot", tmp_path / "LaSOT", "train", 1.0, "ostrack")
+    assert (coco.root, coco.split, coco.weight) == (tmp_path / "coco", "train2017", 2.0)
+    assert spec.weights == {"lasot": 1.0, "coco": 2.0}
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ('[[sources]]\nkind = "vot"\nroot = "LaSOT"\n', "allowed: " + ", ".join(KINDS)),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\ncolour = 1\n', "unknown key 'colour'"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\n[[sources]]\nkind = "lasot"\nroot = "LaSOT"\n',
+     "duplicate source name 'lasot'"),
+    ('[[sources]]\nkind = "lasot"\nroot = "missing"\n', "does not exist"),
+    ('[[sources]]\nkind = "lasot"\nroot = "${UOHT_NOT_SET_VAR}/x"\n', "UOHT_NOT_SET_VAR"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nsplit = "val"\n', "allowed: train, test, all"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = -1\n', "weight must be a number >= 0"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\ndomain = "sea"\n', "allowed: auto, underwater, open-air"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nannotations = "a.json"\n', "unknown key 'annotations'"),
+    ("", "at least one [[sources]]"),
+    ("[[sources]\n", "not valid TOML"),
+])
+def test_bad_specs(tmp_path: Path, body: str, message: str) -> None:
+    _root(tmp_path)
+    path = write_spec(tmp_path / "bad.toml", body)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    assert message in str(info.value) and str(path) in str(info.value)
+
+
+def test_shipped_recipes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("UOHT_DATA", str(tmp_path))
+    ostrack = load_spec(MANIFESTS / "ostrack.toml", check_roots=False)
+    uoht = load_spec(MANIFESTS / "uoht.toml", check_roots=False)
+    assert [(s.kind, s.split, s.weight) for s in ostrack.sources] == [
+        ("lasot", "train", 1.0), ("got10k", "vottrain", 1.0), ("coco", "train2017", 1.0),
+        ("trackingnet", "all", 1.0)]
+    assert [s.kind for s in uoht.sources] == ["lasot", "got10k", "coco", "trackingnet", "ruod", "fishextend"]
+    assert all(s.weight == 1.0 for s in uoht.sources)
+    assert {s.name: s.pairing for s in uoht.sources}["ruod"] == "uoht"

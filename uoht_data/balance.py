@@ -1,0 +1,203 @@
+"""The balance report: what share of an epoch's draws each source, domain and class gets under a sampling recipe.
+
+All shares come from `SamplingIndex.sequence_probabilities`, the same arrays `HybridSampler` draws from, so a
+large draw's empirical frequencies converge to them. Expected share of domain d =
+Σ_s (w_s / Σw) × (eligible sequences of s in d / eligible sequences of s) when grouping by source.
+"""
+
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uoht_data.domain import DOMAINS
+from uoht_data.errors import SamplingError
+from uoht_data.manifest.load import Manifest, load_manifest
+from uoht_data.sampling import Eligibility, GroupBy, build_index, group_codes
+from uoht_data.spec import load_spec
+
+TOP_CLASSES = 10  # classes listed per domain in the report
+_WEIGHT_TOKEN = re.compile(r"\s*([^=,\s][^=,]*?)\s*=\s*([^=,\s]+)\s*")  # NAME=NUMBER; class names may hold spaces
+_UNDERWATER_COLOUR = "#1f8fb4"
+_OPEN_AIR_COLOUR = "#c9c9c9"
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A labelled balance report, with notes on what it could not account for (for side-by-side plots)."""
+
+    label: str
+    report: dict
+    notes: tuple[str, ...] = ()
+
+
+def parse_weights(text: str) -> dict[str, float]:
+    """`lasot=1,ruod=2` -> {"lasot": 1.0, "ruod": 2.0}; a malformed token is a `SamplingError` naming it."""
+    weights: dict[str, float] = {}
+    for token in text.split(","):
+        match = _WEIGHT_TOKEN.fullmatch(token)
+        value = _number(match.group(2)) if match else None
+        if match is None or value is None or value < 0:
+            raise SamplingError(f"bad weight {token.strip()!r} in {text!r}: expected NAME=NUMBER with NUMBER >= 0, "
+                                "e.g. lasot=1,ruod=2")
+        name = match.group(1)
+        if name in weights:
+            raise SamplingError(f"weight for {name!r} given twice in {text!r}")
+        weights[name] = value
+    return weights
+
+
+def _number(text: str) -> float | None:
+    try:
+        value = float(text)
+    except ValueError:
+        return None
+    return value if math.isfinite(value) else None
+
+
+def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, group_by: GroupBy = "source",
+                   eligibility: Eligibility = Eligibility(),  # noqa: B008 - frozen, immutable default
+                   top: int = TOP_CLASSES) -> dict:
+    """JSON-ready report: {"sources", "domains", "classes", "summary"} of the expected shares per draw."""
+    index = build_index(manifest, weights, group_by, eligibility)
+    prob = index.sequence_probabilities()
+    under = manifest.column("domain") == "underwater"
+    frames = manifest.column("num_frames").astype(np.int64)
+    visible = manifest.column("num_visible").astype(np.int64)
+    eligible = index.eligible
+    source_codes, source_names = group_codes(manifest, "source")
+    class_codes, class_names = group_codes(manifest, "class")
+
+    def per_source(mask: np.ndarray, values: np.ndarray | None = None) -> np.ndarray:
+        chosen = None if values is None else values[mask]
+        return np.bincount(source_codes[mask], weights=chosen, minlength=len(source_names))
+
+    everything = np.ones(len(manifest), dtype=bool)
+    seqs, elig, uw = per_source(everything), per_source(eligible), per_source(under)
+    frame_sum, visible_sum = per_source(everything, frames), per_source(everything, visible)
+    share, uw_share = per_source(everything, prob), per_source(under, prob)
+    pairs = np.unique(source_codes * (len(class_names) + 1) + class_codes)
+    classes_per_source = np.bincount(pairs // (len(class_names) + 1), minlength=len(source_names))
+    weight_of = dict(zip(index.names, index.weights.tolist(), strict=True)) if group_by == "source" else {}
+    sources = {}
+    for i, name in enumerate(source_names):
+        sources[name] = {
+            "kind": manifest.info["sources"][name]["kind"], "sequences": int(seqs[i]), "eligible": int(elig[i]),
+            "frames": int(frame_sum[i]), "visible_frames": int(visible_sum[i]), "classes": int(classes_per_source[i]),
+            "underwater_sequences": int(uw[i]),
+            "weight": weight_of.get(name, 0.0) if group_by == "source" else None,
+            "sample_share": float(share[i]),
+            "underwater_share": float(uw_share[i] / share[i]) if share[i] > 0 else 0.0,
+        }
+    domain_column = manifest.column("domain")
+    domains = {}
+    for domain in DOMAINS:
+        mask = domain_column == domain
+        domains[domain] = {"sequences": int(mask.sum()), "eligible": int((mask & eligible).sum()),
+                           "frames": int(frames[mask].sum()), "sample_share": float(prob[mask].sum())}
+    classes = {domain: _class_balance(prob, domain_column == domain, class_codes, class_names, top)
+               for domain in DOMAINS}
+    ratio = _ratio(domains["open-air"]["sample_share"], domains["underwater"]["sample_share"])
+    summary = {"manifest": str(manifest.root), "name": manifest.name, "group_by": group_by,
+               "weights": dict(zip(index.names, index.weights.tolist(), strict=True)),
+               "eligibility": eligibility.__dict__, "open_air_per_underwater": ratio,
+               "headline": _headline(ratio)}
+    return {"sources": sources, "domains": domains, "classes": classes, "summary": summary}
+
+
+def _class_balance(prob: np.ndarray, mask: np.ndarray, codes: np.ndarray, names: list[str], top: int) -> dict:
+    """Class shares within one domain: count, effective number exp(H), max/min ratio and the top classes."""
+    shares = np.bincount(codes[mask], weights=prob[mask], minlength=len(names))
+    total = shares.sum()
+    drawn = np.flatnonzero(shares > 0)
+    if total <= 0:
+        return {"classes": 0, "effective_classes": 0.0, "max_min_ratio": None, "share": 0.0, "top": []}
+    within = shares[drawn] / total
+    entropy = float(-(within * np.log(within)).sum())
+    order = drawn[np.argsort(-shares[drawn], kind="stable")][:top]
+    return {
+        "classes": len(drawn), "effective_classes": math.exp(entropy),
+        "max_min_ratio": float(within.max() / within.min()), "share": float(total),
+        "top": [{"class": names[c], "share": float(shares[c]), "domain_share": float(shares[c] / total)}
+                for c in order],
+    }
+
+
+def _ratio(open_air: float, underwater: float) -> float | None:
+    return open_air / underwater if underwater > 0 else None
+
+
+def _headline(ratio: float | None) -> str:
+    if ratio is None:
+        return "open-air : underwater = 1 : 0 (expected per epoch; no underwater draws)"
+    text = f"{ratio:.1f}" if ratio >= 1 else f"{ratio:.2g}"
+    return f"open-air : underwater = {text} : 1 (expected per epoch)"
+
+
+def headline(report: dict) -> str:
+    """`open-air : underwater = X : 1 (expected per epoch)` for a report."""
+    return report["summary"]["headline"]
+
+
+def recipe_for(manifest: Manifest, other: str, group_by: GroupBy = "source",
+               eligibility: Eligibility = Eligibility(),  # noqa: B008 - frozen, immutable default
+               top: int = TOP_CLASSES) -> Recipe:
+    """The `--compare` recipe: another manifest folder, a spec TOML re-weighting this manifest, or `NAME=W,...`.
+
+    A spec gives every source of this manifest the spec's weight for that name (0 if the spec lacks it); the
+    spec's sources this manifest does not have cannot be re-weighted and are listed in the notes.
+    """
+    path = Path(other)
+    if path.is_dir():
+        other_manifest = load_manifest(path)
+        return Recipe(other_manifest.name, balance_report(other_manifest, None, group_by, eligibility, top))
+    if path.suffix == ".toml" or path.is_file():
+        spec = load_spec(path, check_roots=False)
+        spec_weights = spec.weights
+        weights = {name: spec_weights.get(name, 0.0) for name in manifest.weights}
+        notes = []
+        missing = [name for name in spec_weights if name not in manifest.weights]
+        if missing:
+            notes.append(f"in spec {spec.name!r} but not in this manifest (not counted): {', '.join(missing)}")
+        unnamed = [name for name in manifest.weights if name not in spec_weights]
+        if unnamed:
+            notes.append(f"not in spec {spec.name!r} (weight 0): {', '.join(unnamed)}")
+        return Recipe(spec.name, balance_report(manifest, weights, group_by, eligibility, top), tuple(notes))
+    return Recipe(f"weights {other}", balance_report(manifest, parse_weights(other), group_by, eligibility, top))
+
+
+def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:
+    """A PNG like the paper's Fig. 4: per recipe, each source's share of an epoch with its underwater part."""
+    from matplotlib.figure import Figure  # heavy; only the plot needs it (Figure renders with Agg, no pyplot)
+
+    path = Path(path)
+    names = list(dict.fromkeys(name for recipe in recipes for name in recipe.report["sources"]))
+    widest = max((100 * s["sample_share"] for r in recipes for s in r.report["sources"].values()), default=1.0)
+    fig = Figure(figsize=(5.5 * len(recipes), 0.45 * len(names) + 2.2), layout="constrained")
+    axes = fig.subplots(1, len(recipes), sharey=True, squeeze=False)[0]
+    for ax, recipe in zip(axes, recipes, strict=True):
+        sources = recipe.report["sources"]
+        total = np.array([100 * sources.get(n, {}).get("sample_share", 0.0) for n in names])
+        under = np.array([100 * sources.get(n, {}).get("sample_share", 0.0) * sources.get(n, {}).get(
+            "underwater_share", 0.0) for n in names])
+        y = np.arange(len(names))
+        ax.barh(y, total - under, color=_OPEN_AIR_COLOUR, label="open-air")
+        ax.barh(y, under, left=total - under, color=_UNDERWATER_COLOUR, label="underwater")
+        for row, (t, u) in enumerate(zip(total, under, strict=True)):
+            label = f"{t:.1f}%" + (f" ({u:.1f}% uw)" if u > 0 else "")
+            ax.text(t, row, " " + label, va="center", fontsize=8)
+        ax.set_yticks(y, names)
+        ax.invert_yaxis()
+        ax.set_xlim(0, widest * 1.6)  # room for the labels right of the bars
+        ax.set_xlabel("share of an epoch's samples (%)")
+        ratio = recipe.report["summary"]["open_air_per_underwater"]
+        ratio_text = "no underwater" if ratio is None else f"open-air : underwater = {ratio:.1f} : 1"
+        ax.set_title(f"{recipe.label}\n{ratio_text}", fontsize=10)
+        ax.legend(loc="lower right", fontsize=8)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+__all__ = ["Recipe", "TOP_CLASSES", "balance_report", "headline", "parse_weights", "plot_balance", "recipe_for"]

@@ -1,0 +1,89 @@
+"""`PairConfig`: how a template/search pair is cut and augmented; defaults are OSTrack's and the UOSTrack paper's."""
+
+import math
+from dataclasses import dataclass
+
+PAIRINGS = ("uoht", "ostrack")
+ROTATED_BOXES = ("ellipse", "corners")
+
+
+@dataclass(frozen=True)
+class PairConfig:
+    """Crop, sampling and augmentation settings of `PairDataset`.
+
+    Sources: OSTrack's experiments/ostrack/vitb_256_mae_ce_32x4_ep300.yaml (DATA.*), its training sampler and
+    transforms (lib/train: causal sampling, ToGrayscale 0.05, RandomHorizontalFlip 0.5 joint, ToTensorAndJitter
+    0.2 and RandomHorizontalFlip_Norm 0.5 per crop), and the UOSTrack paper (UOHT search-crop augmentations).
+
+    Choices the paper leaves open, made here:
+    - `rotate_degrees` = (0, 10) reads "an angle between 0 and 10 degrees" literally, one-sided: the search crop
+      turns counter-clockwise (as displayed) by U(0, 10) degrees. Use (-10, 10) for a symmetric reading.
+    - Noise and blur strengths are albumentations 1.x's defaults, the library the UOSTrack code base used:
+      GaussNoise(var_limit=(10, 50)) on 0..255 pixels is a std of sqrt(10)..sqrt(50) grey levels, i.e.
+      2.x `std_range` = (sqrt(10)/255, sqrt(50)/255) (2.x draws the std uniformly, 1.x the variance);
+      GaussianBlur(blur_limit=(3, 7), sigma_limit=0) let OpenCV derive sigma from the kernel size,
+      0.3 * ((k - 1) / 2 - 1) + 0.8 = 0.8 (k = 3) .. 1.4 (k = 7); 2.x needs a sigma range, so that one is used.
+    - `rotated_box` = "ellipse": the rotated box is the bounding box of the rotated inscribed ellipse, which
+      follows a rounded target (fish, divers) without the corners' box inflation; "corners" is the alternative.
+    - Rotation and flip turn the crop window inside the source image (one warp), so a rotated crop's corners
+      hold real pixels where the image has them rather than the crop's own zero padding.
+    """
+
+    # Crops (OSTrack DATA.TEMPLATE / DATA.SEARCH).
+    template_factor: float = 2.0  # OSTrack DATA.TEMPLATE.FACTOR
+    template_size: int = 128  # OSTrack DATA.TEMPLATE.SIZE
+    template_scale_jitter: float = 0.0  # OSTrack DATA.TEMPLATE.SCALE_JITTER
+    template_center_jitter: float = 0.0  # OSTrack DATA.TEMPLATE.CENTER_JITTER
+    search_factor: float = 4.0  # OSTrack DATA.SEARCH.FACTOR
+    search_size: int = 256  # OSTrack DATA.SEARCH.SIZE
+    search_scale_jitter: float = 0.25  # OSTrack DATA.SEARCH.SCALE_JITTER
+    search_center_jitter: float = 3.0  # OSTrack DATA.SEARCH.CENTER_JITTER
+    stride: int = 16  # OSTrack MODEL.BACKBONE.STRIDE: the heat map is search_size / stride cells a side
+
+    # Video frame sampling (OSTrack's causal sampler).
+    max_sample_interval: int = 200  # OSTrack DATA.MAX_SAMPLE_INTERVAL
+    gap_increase: int = 5  # OSTrack sampler: the gap grows by 5 each time no search frame is found
+
+    # UOHT search-crop augmentations (UOSTrack paper), each decided independently.
+    uoht_grayscale: float = 0.10  # paper
+    uoht_hflip: float = 0.15  # paper
+    uoht_noise: float = 0.05  # paper
+    uoht_blur: float = 0.05  # paper
+    uoht_rotate: float = 0.05  # paper
+    rotate_degrees: tuple[float, float] = (0.0, 10.0)  # paper: "between 0 and 10 degrees", read one-sided
+    noise_std_range: tuple[float, float] = (math.sqrt(10.0) / 255.0, math.sqrt(50.0) / 255.0)  # albu 1.x var 10..50
+    blur_kernel_range: tuple[int, int] = (3, 7)  # albumentations 1.x GaussianBlur blur_limit
+    blur_sigma_range: tuple[float, float] = (0.8, 1.4)  # OpenCV's sigma for kernels 3 and 7 (1.x sigma_limit=0)
+    rotated_box: str = "ellipse"  # choice, see above
+
+    # OSTrack's recipe for video and COCO pairs (lib/train transforms).
+    ostrack_grayscale: float = 0.05  # OSTrack ToGrayscale(probability=0.05), joint over template and search
+    ostrack_joint_hflip: float = 0.5  # OSTrack RandomHorizontalFlip(probability=0.5), joint
+    ostrack_crop_hflip: float = 0.5  # OSTrack RandomHorizontalFlip_Norm(probability=0.5), each crop on its own
+    brightness_jitter: float = 0.2  # OSTrack ToTensorAndJitter(0.2): factor U(0.8, 1.2) per crop, clamped to 1
+
+    # Normalisation (OSTrack DATA.MEAN / DATA.STD, ImageNet).
+    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)  # OSTrack DATA.MEAN
+    std: tuple[float, float, float] = (0.229, 0.224, 0.225)  # OSTrack DATA.STD
+
+    # Engineering (uoht's own).
+    max_redraws: int = 20  # draws per sequence before another sequence of the same source is taken
+    max_sequence_redraws: int = 10  # sequences tried before the sample fails with a ManifestError
+    reduced_decode: bool = True  # decode JPEGs at 1/2, 1/4 or 1/8 when every crop is downscaled that much
+
+    def __post_init__(self) -> None:
+        if self.rotated_box not in ROTATED_BOXES:
+            raise ValueError(f"rotated_box = {self.rotated_box!r}; allowed: {', '.join(ROTATED_BOXES)}")
+        if self.search_size % self.stride:
+            raise ValueError(f"search_size {self.search_size} is not a multiple of stride {self.stride}")
+        for name in ("uoht_grayscale", "uoht_hflip", "uoht_noise", "uoht_blur", "uoht_rotate", "ostrack_grayscale",
+                     "ostrack_joint_hflip", "ostrack_crop_hflip"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} = {getattr(self, name)} is not a probability")
+        if self.max_redraws < 1 or self.max_sequence_redraws < 1:
+            raise ValueError("max_redraws and max_sequence_redraws must be >= 1")
+
+    @property
+    def feat_size(self) -> int:
+        """Cells a side of the search heat map (16 for OSTrack-256)."""
+        return self.search_size // self.stride

@@ -1,0 +1,247 @@
+"""`PairDataset`: where a sample is made, a template/search pair from a manifest row, UOHT's or OSTrack's way.
+
+Pairing per source (the spec's `pairing`, see `uoht_data.spec.DEFAULT_PAIRING`):
+- "uoht": template and search are cut from one image and one box (a detection annotation; for a video row, one
+  visible frame drawn uniformly); the search crop alone gets the paper's augmentations (`draw_uoht`).
+- "ostrack": a video row pairs two frames causally, as OSTrack's sampler does: the template frame t uniform over
+  the visible frames before the last frame, the search frame uniform over the visible frames in (t, t + gap],
+  gap = max_sample_interval, widened by `gap_increase` (and t redrawn) while there is none; an image row (COCO)
+  repeats its image. OSTrack's transforms follow (`draw_ostrack`).
+
+A draw whose crop is empty (side < 1 px), all padding, or whose search box centre leaves the crop is redrawn
+(new frames, jitter and augmentations from the same generator); each redraw is counted by reason in `stats` and
+listed in the sample's `meta["redraws"]`. After `max_redraws` failed draws another row of the same source is
+taken (so a source's share is kept); after `max_sequence_redraws` rows the sample fails with a `ManifestError`.
+Unreadable images raise `SourceError`: they are data errors, never silently redrawn.
+"""
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Protocol
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, default_collate
+
+from uoht_data.errors import ManifestError, SourceError
+from uoht_data.manifest.load import Manifest
+from uoht_data.pairs.augment import OstrackDraw, Photometric, UohtDraw, draw_ostrack, draw_uoht
+from uoht_data.pairs.config import PAIRINGS, PairConfig
+from uoht_data.pairs.crop import CropWindow, jittered_window, padding_mask, reduction, transform_box, warp
+from uoht_data.tracker.loss import centre_heatmap
+
+_REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
+                  8: cv2.IMREAD_REDUCED_COLOR_8}
+_JPEG_SUFFIXES = (".jpg", ".jpeg", ".JPG", ".JPEG")  # libjpeg scales in the DCT: reduced decode is a real saving
+TENSOR_KEYS = ("template", "search", "template_box", "search_box", "template_mask", "search_mask", "heatmap")
+
+
+class Item(Protocol):
+    """What `__getitem__` accepts besides a plain row index: `HybridSampler`'s `SampleItem(index, seed)`."""
+
+    index: int
+    seed: int
+
+
+class PairDataset(Dataset):
+    """Template/search training pairs from a manifest; `sample(row, seed)` is a pure function of (row, seed).
+
+    A sample is a dict: `template` (3, 128, 128) and `search` (3, 256, 256) float32 RGB normalised with ImageNet
+    mean/std; `template_box`, `search_box` x, y, w, h normalised by the crop side (not clipped, as OSTrack);
+    `template_mask`, `search_mask` bool padding masks at crop resolution (True = outside the image; these are not
+    OSTrack's candidate-elimination template mask); `heatmap` (16, 16) OSTrack's Gaussian centre target of
+    `search_box`; `meta`: source, sequence, row, pairing, template_frame, search_frame (0-based), `augmentations`
+    (names applied) and `redraws` (reasons). Batch with `collate_pairs` (`meta` stays a list of dicts).
+
+    `__getitem__` takes a `SampleItem` (its seed is used, so the same sampler seed and epoch give the same batches
+    for any num_workers) or a plain row index, then seeded from (dataset `seed`, row): the same row gives the
+    same sample every time, so prefer `SampleItem`s. `stats` counts redraws by reason in this process only; each
+    DataLoader worker has its own copy, so aggregate `meta["redraws"]` of the batches for a whole run.
+    """
+
+    def __init__(self, manifest: Manifest, config: PairConfig = PairConfig(), seed: int = 0,  # noqa: B008 - frozen
+                 pairing: Mapping[str, str] | None = None) -> None:
+        self.manifest = manifest
+        self.config = config
+        self.seed = seed
+        self.pairing = {**manifest.pairing, **(pairing or {})}
+        for source, value in self.pairing.items():
+            if value not in PAIRINGS:
+                raise ValueError(f"pairing of source {source!r} is {value!r}; allowed: {', '.join(PAIRINGS)}")
+        self.stats: Counter[str] = Counter()
+        scale = 255.0 * np.asarray(config.std, dtype=np.float32)
+        self._mean255 = 255.0 * np.asarray(config.mean, dtype=np.float32)
+        self._inv_std255 = 1.0 / scale
+
+    def __len__(self) -> int:
+        return len(self.manifest)
+
+    def __getitem__(self, item: Item | int) -> dict[str, Any]:
+        if isinstance(item, int | np.integer):
+            row = int(item)
+            seed = int(np.random.SeedSequence([self.seed, row]).generate_state(1, np.uint64)[0] >> np.uint64(1))
+        else:
+            row, seed = int(item.index), int(item.seed)
+        return self.sample(row, seed)
+
+    @cached_property
+    def photometric(self) -> Photometric:
+        """albumentations transforms, built on first use (in each worker, after the fork)."""
+        return Photometric(self.config)
+
+    @cached_property
+    def _rows_by_source(self) -> dict[str, np.ndarray]:
+        sources = self.manifest.column("source")
+        visible = self.manifest.column("num_visible")
+        return {name: np.flatnonzero((sources == name) & (visible > 0)) for name in self.manifest.info["sources"]}
+
+    def sample(self, row: int, seed: int) -> dict[str, Any]:
+        """The pair for manifest row `row` drawn with `seed` (identical for identical arguments)."""
+        if not 0 <= row < len(self.manifest):
+            raise IndexError(f"row {row} outside manifest of {len(self.manifest)} sequences")
+        rng = np.random.default_rng(seed)
+        redraws: list[str] = []
+        first = row
+        for _ in range(self.config.max_sequence_redraws):
+            cache: dict[tuple[int, int], np.ndarray] = {}
+            for _ in range(self.config.max_redraws):
+                result = self._draw(row, rng, cache)
+                if not isinstance(result, str):
+                    result["meta"]["redraws"] = redraws
+                    return result
+                self.stats[result] += 1
+                redraws.append(result)
+            self.stats["sequence_redrawn"] += 1
+            redraws.append("sequence_redrawn")
+            row = self._other_row(row, rng)
+        source = self.manifest.column("source")[first]
+        raise ManifestError(f"no usable pair from source {source!r} (row {first}, "
+                            f"{self.config.max_sequence_redraws} sequences tried; redraws: {Counter(redraws)})",
+                            self.manifest.root)
+
+    def _other_row(self, row: int, rng: np.random.Generator) -> int:
+        rows = self._rows_by_source[self.manifest.column("source")[row]]
+        return int(rows[rng.integers(len(rows))]) if len(rows) else row
+
+    def _draw(self, row: int, rng: np.random.Generator, cache: dict[tuple[int, int], np.ndarray]) -> dict | str:
+        """One attempt: a finished sample, or the reason it must be redrawn."""
+        cfg = self.config
+        m = self.manifest
+        source = m.column("source")[row]
+        pairing = self.pairing[source]
+        boxes = m.boxes(row)
+        frames = self._frames(row, pairing, m.visible(row), rng)
+        if isinstance(frames, str):
+            return frames
+        t, s = frames
+        draw: UohtDraw | OstrackDraw = draw_uoht(rng, cfg) if pairing == "uoht" else draw_ostrack(rng, cfg)
+        twin = jittered_window(boxes[t], cfg.template_factor, cfg.template_size, cfg.template_scale_jitter,
+                               cfg.template_center_jitter, rng)
+        swin = jittered_window(boxes[s], cfg.search_factor, cfg.search_size, cfg.search_scale_jitter,
+                               cfg.search_center_jitter, rng)
+        if twin.side < 1 or swin.side < 1:
+            return "crop_empty"
+        if isinstance(draw, UohtDraw):
+            swin = replace(swin, hflip=draw.hflip, angle=draw.angle)
+        else:
+            twin = replace(twin, hflip=draw.template_mirrored)
+            swin = replace(swin, hflip=draw.search_mirrored)
+        search_box = transform_box(boxes[s], swin.matrix(), cfg.rotated_box) / cfg.search_size
+        centre = search_box[:2] + 0.5 * search_box[2:]
+        if not ((centre >= 0) & (centre < 1)).all():
+            return "box_outside_crop"
+        template_crop, template_mask = self._cut(row, t, twin, [twin, swin] if t == s else [twin], cache)
+        if template_mask.all():
+            return "template_all_padding"
+        search_crop, search_mask = self._cut(row, s, swin, [twin, swin] if t == s else [swin], cache)
+        if search_mask.all():
+            return "search_all_padding"
+        template_box = transform_box(boxes[t], twin.matrix(), cfg.rotated_box) / cfg.template_size
+        if isinstance(draw, UohtDraw):
+            search_crop = self.photometric.uoht_search(search_crop, draw, rng)
+            brightness = (1.0, 1.0)
+        else:
+            if draw.grayscale:
+                template_crop = Photometric.apply(self.photometric.grayscale, template_crop, rng)
+                search_crop = Photometric.apply(self.photometric.grayscale, search_crop, rng)
+            brightness = (draw.template_brightness, draw.search_brightness)
+        return {
+            "template": self._to_tensor(template_crop, brightness[0]),
+            "search": self._to_tensor(search_crop, brightness[1]),
+            "template_box": torch.from_numpy(template_box),
+            "search_box": torch.from_numpy(search_box),
+            "template_mask": torch.from_numpy(template_mask),
+            "search_mask": torch.from_numpy(search_mask),
+            "heatmap": torch.from_numpy(centre_heatmap(search_box, feat_sz=cfg.feat_size)),
+            "meta": {"source": source, "sequence": m.column("sequence")[row], "row": row, "pairing": pairing,
+                     "template_frame": t, "search_frame": s, "augmentations": draw.names()},
+        }
+
+    def _frames(self, row: int, pairing: str, visible: np.ndarray, rng: np.random.Generator) -> tuple[int, int] | str:
+        """(template frame, search frame), or a redraw reason."""
+        shown = np.flatnonzero(visible)
+        if not len(shown):
+            return "no_visible_frame"
+        if pairing == "uoht" or len(visible) == 1:
+            frame = int(shown[rng.integers(len(shown))])
+            return frame, frame
+        if len(shown) == 1:
+            self.stats["single_visible_frame"] += 1
+            return int(shown[0]), int(shown[0])
+        candidates = shown[shown < len(visible) - 1]  # OSTrack: the template frame is not the last frame
+        gap = self.config.max_sample_interval
+        while True:
+            t = int(candidates[rng.integers(len(candidates))])
+            lo = np.searchsorted(shown, t, side="right")
+            hi = np.searchsorted(shown, t + gap, side="right")
+            if hi > lo:
+                return t, int(shown[rng.integers(lo, hi)])
+            gap += self.config.gap_increase
+
+    def _cut(self, row: int, frame: int, window: CropWindow, sharing: Sequence[CropWindow],
+             cache: dict[tuple[int, int], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """RGB uint8 crop and padding mask of `window` on `frame`, decoded once at the reduction all of
+        `sharing` (the windows cut from this frame) allow."""
+        path = self.manifest.frame_path(row, frame)
+        reduce = reduction(list(sharing)) if self.config.reduced_decode and path.suffix in _JPEG_SUFFIXES else 1
+        image = cache.get((frame, reduce))
+        if image is None:
+            image = cache[(frame, reduce)] = _read(path, reduce)
+        matrix = window.matrix(reduce)
+        crop = cv2.cvtColor(warp(image, matrix, window.out_size), cv2.COLOR_BGR2RGB)
+        return crop, padding_mask(matrix, image.shape[:2], window.out_size)
+
+    def _to_tensor(self, crop: np.ndarray, brightness: float) -> torch.Tensor:
+        """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std."""
+        x = crop.astype(np.float32)
+        if brightness != 1.0:
+            x *= brightness
+            np.minimum(x, 255.0, out=x)
+        x -= self._mean255
+        x *= self._inv_std255
+        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
+
+
+def _read(path: Path, reduce: int) -> np.ndarray:
+    """BGR uint8 image decoded at 1/`reduce` of its size."""
+    image = cv2.imread(str(path), _REDUCED_FLAGS[reduce])
+    if image is None:
+        raise SourceError("cannot read image", path)
+    return image
+
+
+def collate_pairs(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Batch samples: tensors stacked by `default_collate`; `meta` kept as a list of per-sample dicts.
+
+    (`default_collate` would fail on the `augmentations` lists, whose lengths differ between samples.)
+    """
+    batch = default_collate([{key: s[key] for key in TENSOR_KEYS} for s in samples])
+    batch["meta"] = [s["meta"] for s in samples]
+    return batch
+
+
+__all__ = ["PairDataset", "collate_pairs"]

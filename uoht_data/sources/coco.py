@@ -1,0 +1,322 @@
+"""COCO-format detection sets: the shared instances-JSON reader, and COCO 2017 (`annotations/instances_<split>.json`).
+
+Every annotation becomes a one-frame sequence (OSTrack's convention for detection sets) named by its annotation id,
+except crowd regions: `iscrowd != 0`, and likewise `ignore != 0` (RUOD's per-annotation key, which marks regions
+a detector must not be scored on) are not targets, so they are skipped silently (counted in the log, not rejects).
+Class = category name (ids need not be contiguous or start at 1), major class = supercategory when present;
+visible = w > 0 and h > 0 (a zero-size box stays, with num_visible 0: the sampler decides eligibility).
+Rejected (left out, recorded): malformed annotations, unknown category or image ids, file names that escape the
+image folder and, with `verify_images`, image files missing on disk or whose header PIL cannot read. An image whose
+size on disk differs from the JSON's keeps its sequences with the disk size, and is recorded.
+"""
+
+import contextlib
+import io
+import json
+import logging
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from itertools import chain
+from operator import itemgetter
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from pycocotools.coco import COCO
+
+from uoht_data.errors import SourceError
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, visible_from_box
+from uoht_data.sources._frames import image_size
+from uoht_data.spec import SourceSpec
+
+_LOG = logging.getLogger(__name__)
+# Absolute, drive-lettered or '..'-containing file names could leave the image folder: never followed.
+_ESCAPE = r"^[/\\]|^[A-Za-z]:|(^|[/\\])\.\.([/\\]|$)"
+_PROGRESS_STEP = 1024  # images per progress-bar update while verifying (one update per file is needless overhead)
+_INT64 = (-(2**63), 2**63)
+
+
+@dataclass(frozen=True)
+class _Annotations:
+    """Columns of the well-formed annotations, in JSON order."""
+
+    ids: np.ndarray  # int64
+    image_ids: np.ndarray  # int64
+    category_ids: np.ndarray  # int64
+    boxes: np.ndarray  # (n, 4) float32 x, y, w, h
+    skipped: np.ndarray  # bool: iscrowd or ignore set
+
+
+@dataclass(frozen=True)
+class _Images:
+    """Per distinct image id referenced by a candidate annotation: why it is unusable (None = fine), path, size."""
+
+    problem: list[Reject | None]
+    template: list[str | None]
+    width: list[int | None]
+    height: list[int | None]
+
+
+def load_instances(path: Path) -> dict:
+    """Read a COCO instances JSON; anything that makes it unusable as a whole is a `SourceError` naming the file."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise SourceError("annotation file not found", path) from None
+    except OSError as exc:
+        raise SourceError(f"cannot read annotation file: {exc.strerror}", path) from None
+    try:
+        data = json.loads(raw)
+    except json.JSONDecodeError as exc:
+        raise SourceError(f"broken JSON: {exc.msg} (column {exc.colno})", path, exc.lineno) from None
+    except UnicodeDecodeError:
+        raise SourceError("broken JSON: not UTF-8 text", path) from None
+    if not isinstance(data, dict):
+        raise SourceError("not a COCO instances file: the top level is not a JSON object", path)
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data.get(key), list):
+            raise SourceError(f"not a COCO instances file: no {key!r} list", path)
+    return data
+
+
+def scan_instances(source: SourceSpec, annotations: Path, images: Path, options: ScanOptions) -> SourceScan:
+    """Read one COCO-format detection set: `annotations` (instances JSON) describing the files under `images`."""
+    root = source.root.resolve()
+    images = images.resolve()
+    if not images.is_relative_to(root):
+        raise SourceError(f"image folder {images} is outside the source root {root}", images)
+    if source.verify_images and not images.is_dir():
+        raise SourceError("image folder not found", images)
+    data = load_instances(annotations)
+    rejects: list[Reject] = []
+    anns = _annotation_columns(data["annotations"], annotations, rejects)
+    coco = _index(data, annotations, rejects)
+    candidate = np.flatnonzero(~anns.skipped)
+    _LOG.info("%s: %d crowd/ignore annotations skipped", annotations, int(anns.skipped.sum()))
+    cat_ids, cat_inverse = np.unique(anns.category_ids[candidate], return_inverse=True)
+    names, supers, cat_known = _categories(coco, cat_ids)
+    img_ids, img_inverse = np.unique(anns.image_ids[candidate], return_inverse=True)
+    prefix = images.relative_to(root).as_posix()
+    found = _images(coco, img_ids, annotations, "" if prefix == "." else prefix + "/")
+    if source.verify_images:
+        found = _verify(root, found, options, rejects)
+    elif options.set_total:
+        options.set_total(len(candidate))
+    ok = cat_known[cat_inverse] & np.array([p is None for p in found.problem], dtype=bool)[img_inverse]
+    for i in np.flatnonzero(~ok):
+        sequence = str(anns.ids[candidate[i]])
+        problem = found.problem[img_inverse[i]]
+        if not cat_known[cat_inverse[i]]:
+            reason = f"category id {cat_ids[cat_inverse[i]]} is not in 'categories'"
+            rejects.append(Reject(sequence, str(annotations), None, reason))
+        elif problem is not None:
+            rejects.append(Reject(sequence, problem.path, None, problem.reason))
+    keep = candidate[ok]
+    if options.progress and not source.verify_images:
+        options.progress(len(candidate))
+    return _tables(source.split, anns, keep, pa.array(names, pa.string()).take(cat_inverse[ok]),
+                   pa.array(supers, pa.string()).take(cat_inverse[ok]), found, img_inverse[ok], rejects)
+
+
+def _annotation_columns(entries: list, path: Path, rejects: list[Reject]) -> _Annotations:
+    """Columns of all annotations in one pass when they are well formed; else validate each and drop the bad."""
+    columns = _try_columns(entries)
+    if columns is not None:
+        return columns
+    clean = []
+    for index, ann in enumerate(entries):
+        problem = _annotation_problem(ann)
+        if problem is None:
+            clean.append(ann)
+        else:
+            name = str(ann["id"]) if isinstance(ann, dict) and _is_int(ann.get("id")) else None
+            rejects.append(Reject(name, str(path), None, f"annotations[{index}]: {problem}"))
+    columns = _try_columns(clean)
+    if columns is None:  # every entry passed `_annotation_problem`, which checks what `_try_columns` needs
+        raise SourceError("annotations could not be read as columns", path)
+    return columns
+
+
+def _try_columns(entries: list) -> _Annotations | None:
+    """Vectorised extraction (C-level passes, no per-entry Python code); None when any entry is malformed."""
+    n = len(entries)
+    try:
+        keys = list(map(itemgetter("id", "image_id", "category_id"), entries))
+        boxes = list(map(itemgetter("bbox"), entries))
+        flags = [_optional(entries, "iscrowd"), _optional(entries, "ignore")]
+    except (KeyError, TypeError, AttributeError):
+        return None
+    if not (_types(keys) <= {int} and _types(flags) <= {int, bool} and set(map(type, boxes)) <= {list}
+            and set(map(len, boxes)) <= {4} and _types(boxes) <= {int, float}):
+        return None
+    try:
+        ints = np.fromiter(chain.from_iterable(keys), np.int64, count=3 * n).reshape(n, 3)
+    except OverflowError:
+        return None
+    xywh = np.fromiter(chain.from_iterable(boxes), np.float64, count=4 * n).reshape(n, 4)
+    skipped = np.array(flags, dtype=np.int64).reshape(2, n).any(axis=0)
+    return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh.astype(np.float32), skipped)
+
+
+def _optional(entries: list, key: str) -> list:
+    """One optional 0/1 key of every entry (0 where absent); the C-level itemgetter when all entries have it."""
+    try:
+        return list(map(itemgetter(key), entries))
+    except KeyError:
+        return [a.get(key, 0) for a in entries]
+
+
+def _types(rows: list) -> set[type]:
+    """The set of value types in a list of tuples/lists (one C-level pass)."""
+    return set(map(type, chain.from_iterable(rows)))
+
+
+def _is_int(value: object) -> bool:
+    return type(value) is int and _INT64[0] <= value < _INT64[1]
+
+
+def _annotation_problem(ann: object) -> str | None:
+    """Why one annotation entry cannot be used, or None."""
+    if not isinstance(ann, dict):
+        return "not a JSON object"
+    for key in ("id", "image_id", "category_id"):
+        if not _is_int(ann.get(key)):
+            return f"{key!r} is missing or not an integer"
+    for key in ("iscrowd", "ignore"):
+        if key in ann and not (_is_int(ann[key]) or isinstance(ann[key], bool)):
+            return f"{key!r} is not an integer"
+    box = ann.get("bbox")
+    numbers = isinstance(box, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in box)
+    if not (numbers and len(box) == 4):
+        return "'bbox' is missing or not [x, y, w, h]"
+    return None
+
+
+def _index(data: dict, path: Path, rejects: list[Reject]) -> COCO:
+    """Index images and categories with pycocotools (its progress prints are swallowed); id-less entries dropped."""
+    images = [img for img in data["images"] if isinstance(img, dict) and _is_int(img.get("id"))]
+    categories = [cat for cat in data["categories"] if isinstance(cat, dict) and _is_int(cat.get("id"))]
+    for key, kept in (("images", images), ("categories", categories)):
+        if len(kept) != len(data[key]):
+            rejects.append(Reject(None, str(path), None,
+                                  f"{len(data[key]) - len(kept)} {key} entries without an integer 'id' ignored"))
+    coco = COCO()
+    coco.dataset = {"images": images, "categories": categories, "annotations": []}
+    with contextlib.redirect_stdout(io.StringIO()):
+        coco.createIndex()
+    return coco
+
+
+def _categories(coco: COCO, ids: np.ndarray) -> tuple[list[str | None], list[str | None], np.ndarray]:
+    """Name, supercategory and known-ness of each distinct category id."""
+    names: list[str | None] = []
+    supers: list[str | None] = []
+    known = np.zeros(len(ids), dtype=bool)
+    for i, cat_id in enumerate(ids.tolist()):
+        cat = coco.cats.get(cat_id)
+        name = cat.get("name") if cat else None
+        known[i] = isinstance(name, str) and bool(name)
+        names.append(name if known[i] else None)
+        sup = cat.get("supercategory") if cat else None
+        supers.append(sup if isinstance(sup, str) and sup else None)
+    return names, supers, known
+
+
+def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str) -> _Images:
+    """Look up each distinct image id: its path template relative to the source root and its JSON size."""
+    entries = [coco.imgs.get(i) for i in ids.tolist()]
+    names = pa.array([_text(img.get("file_name")) if img else None for img in entries], pa.string())
+    escapes = pc.fill_null(pc.match_substring_regex(names, _ESCAPE), False).to_numpy(zero_copy_only=False)
+    usable = pc.is_valid(names).to_numpy(zero_copy_only=False) & ~escapes
+    problem: list[Reject | None] = [None] * len(entries)
+    for i in np.flatnonzero(~usable).tolist():
+        if entries[i] is None:
+            reason = f"image id {ids[i]} is not in 'images'"
+        elif escapes[i]:
+            reason = f"image file_name {names[i].as_py()!r} escapes the image folder"
+        else:
+            reason = f"image id {ids[i]} has no 'file_name'"
+        problem[i] = Reject(None, str(path), None, reason)
+    # The same escaping as `escape_template`, on the whole column: a detection image has no frame number.
+    templates = pc.replace_substring(pc.replace_substring(names, "{", "{{"), "}", "}}")
+    templates = pc.binary_join_element_wise(pa.scalar(prefix), templates, pa.scalar(""))
+    return _Images(problem=problem, template=templates.to_pylist(),
+                   width=[_size(img.get("width")) if img else None for img in entries],
+                   height=[_size(img.get("height")) if img else None for img in entries])
+
+
+def _text(value: object) -> str | None:
+    return value if isinstance(value, str) and value else None
+
+
+def _size(value: object) -> int | None:
+    return value if _is_int(value) and value > 0 else None
+
+
+def _verify(root: Path, found: _Images, options: ScanOptions, rejects: list[Reject]) -> _Images:
+    """Read each usable image's header once (on `options.workers` threads): missing/unreadable -> problem."""
+    todo = [i for i, p in enumerate(found.problem) if p is None]
+    if options.set_total:
+        options.set_total(len(todo))
+    paths = [root / found.template[i].format() for i in todo]
+    with ThreadPoolExecutor(max(1, options.workers)) as pool:
+        sizes = pool.map(image_size, paths)
+        for done, (i, path, size) in enumerate(zip(todo, paths, sizes, strict=True), start=1):
+            if size is None:
+                reason = "unreadable image" if path.is_file() else "image file missing on disk"
+                found.problem[i] = Reject(None, str(path), None, reason)
+            else:
+                expected = (found.width[i], found.height[i])
+                if None not in expected and expected != size:
+                    rejects.append(Reject(None, str(path), None, f"image is {size[0]}x{size[1]} on disk but "
+                                          f"{expected[0]}x{expected[1]} in the JSON (disk size used)"))
+                found.width[i], found.height[i] = size
+            if options.progress and (done % _PROGRESS_STEP == 0 or done == len(todo)):
+                options.progress(done % _PROGRESS_STEP or _PROGRESS_STEP)
+    return found
+
+
+def _tables(split: str, anns: _Annotations, keep: np.ndarray, classes: pa.Array, majors: pa.Array,
+            found: _Images, image_index: np.ndarray, rejects: list[Reject]) -> SourceScan:
+    """One sequence row and one frame row per kept annotation."""
+    n = len(keep)
+    names = pa.array(anns.ids[keep]).cast(pa.string())
+    boxes = anns.boxes[keep]
+    visible = visible_from_box(boxes)
+    take = pa.array(image_index, pa.int64())
+    frames = pa.table({
+        "sequence": names,
+        "frame": pa.array(np.zeros(n, np.int32)),
+        "x": pa.array(boxes[:, 0]),
+        "y": pa.array(boxes[:, 1]),
+        "w": pa.array(boxes[:, 2]),
+        "h": pa.array(boxes[:, 3]),
+        "visible": pa.array(visible),
+    })
+    sequences = pa.table({
+        "sequence": names,
+        "kind": pa.repeat(pa.scalar("image"), n),
+        "class_name": classes,
+        "major_class": majors,
+        "split": pa.repeat(pa.scalar(split), n),
+        "num_frames": pa.array(np.ones(n, np.int32)),
+        "num_visible": pa.array(visible.astype(np.int32)),
+        "width": pa.array(found.width, pa.int32()).take(take),
+        "height": pa.array(found.height, pa.int32()).take(take),
+        "path_template": pa.array(found.template, pa.string()).take(take),
+        "frame_base": pa.array(np.zeros(n, np.int32)),
+    })
+    return SourceScan(sequences=sequences, frames=frames, rejects=rejects)
+
+
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """COCO 2014/2017: `annotations/instances_<split>.json` + `<split>/`, both overridable in the spec."""
+    if not source.root.is_dir():
+        raise SourceError("COCO root is not a folder", source.root)
+    annotations = source.annotations or source.root / "annotations" / f"instances_{source.split}.json"
+    images = source.images or source.root / source.split
+    return scan_instances(source, annotations, images, options)
+
+
+__all__ = ["load_instances", "scan", "scan_instances"]

@@ -1,0 +1,204 @@
+"""GOT-10k: `<root>/<train|val>/list.txt`, `<seq>/00000001.jpg`, `groundtruth.txt`, `*.label`, `meta_info.ini`.
+
+Visibility is `not absent and cover > 0 and w > 0 and h > 0` (`absence.label`, `cover.label` 0-8, one value per
+line). Class = `object_class` of `meta_info.ini`, read by key (the file is `[METAINFO]` then `key: value` lines).
+Splits: `train` and `val` are the official folders, every name in their `list.txt`. `vottrain` / `votval` are the
+package lists of 0-based indices into `train/list.txt` (index 0 = its first name, `GOT-10k_Train_000001`); those
+lists are off by one against the VOT exclude list (890 of its 1000 names are inside them), so `vottrain-clean` /
+`votval-clean` also drop every excluded name.
+"""
+
+import re
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from uoht_data.errors import SourceError
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
+from uoht_data.sources._frames import check_many, missing_frame_rejects
+from uoht_data.sources._text import BoxFile, read_box_files, read_flags
+from uoht_data.spec import SourceSpec
+
+IMAGE_TEMPLATE = "{folder}/{seq}/{{frame:08d}}.jpg"
+META_FILE = "meta_info.ini"
+META_KEYS = ("object_class", "major_class", "root_class", "motion_class")
+# Split -> (folder under the root, package index list or None for the whole list.txt, drop VOT-excluded names).
+SPLITS: dict[str, tuple[str, str | None, bool]] = {
+    "train": ("train", None, False),
+    "val": ("val", None, False),
+    "vottrain": ("train", "got10k_vot_train_split.txt", False),
+    "votval": ("train", "got10k_vot_val_split.txt", False),
+    "vottrain-clean": ("train", "got10k_vot_train_split.txt", True),
+    "votval-clean": ("train", "got10k_vot_val_split.txt", True),
+}
+_NAME = re.compile(r"[A-Za-z0-9_.\-]+")
+
+
+@dataclass(frozen=True)
+class _Label:
+    """One per-frame `.label` file: its flag column and the largest value it may hold."""
+
+    file: str
+    column: str
+    max_value: int
+
+
+LABELS = (
+    _Label("absence.label", "occluded", 1),
+    _Label("cover.label", "cover", 8),  # 0 = fully covered .. 8 = fully visible
+    _Label("cut_by_image.label", "cut_by_image", 1),
+)
+
+
+def _package_lines(name: str) -> list[str]:
+    text = resources.files("uoht_data").joinpath(f"data/{name}").read_text(encoding="utf-8")
+    return [line.strip() for line in text.splitlines() if line.strip()]
+
+
+def split_indices(list_file: str) -> list[int]:
+    """A package split list: 0-based indices into `train/list.txt`."""
+    return [int(line) for line in _package_lines(list_file)]
+
+
+def vot_excluded() -> frozenset[str]:
+    """Sequence names the VOT challenge excludes from GOT-10k training (1000 names)."""
+    return frozenset(_package_lines("got10k_vot_exclude.txt"))
+
+
+def read_list(path: Path) -> list[str]:
+    """The names of a `list.txt`, one per line, in file order (blank lines count, so line = index + 1)."""
+    try:
+        return [line.strip() for line in path.read_text(encoding="utf-8", errors="replace").splitlines()]
+    except OSError as exc:
+        raise SourceError(f"cannot read GOT-10k sequence list: {exc.strerror}", path) from None
+
+
+def parse_meta_info(path: Path) -> dict[str, str]:
+    """`key: value` pairs of a `meta_info.ini` (section headers and blank lines skipped; keys lower-cased)."""
+    meta: dict[str, str] = {}
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        key, sep, value = line.partition(":")
+        if sep and not line.lstrip().startswith(("[", "#", ";")):
+            meta[key.strip().lower()] = value.strip()
+    return meta
+
+
+def select(root: Path, split: str) -> tuple[str, Path, list[tuple[int, str]]]:
+    """(folder, list.txt path, [(1-based list.txt line, name)]) of the sequences a split names."""
+    folder, index_file, clean = SPLITS[split]
+    list_path = root / folder / "list.txt"
+    names = read_list(list_path)
+    if index_file is None:
+        picked = [(i + 1, name) for i, name in enumerate(names) if name]
+    else:
+        indices = split_indices(index_file)
+        if indices and max(indices) >= len(names):
+            raise SourceError(f"split {split!r} indexes name {max(indices)} (0-based) but list.txt has {len(names)} "
+                              "names; is this the official train/list.txt?", list_path)
+        picked = [(i + 1, names[i]) for i in indices]
+    if clean:
+        excluded = vot_excluded()
+        picked = [(line, name) for line, name in picked if name not in excluded]
+    return folder, list_path, picked
+
+
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the split; sequences with a missing folder or malformed files are left out."""
+    if not source.root.is_dir():
+        raise SourceError("GOT-10k root is not a folder", source.root)
+    folder, list_path, picked = select(source.root, source.split)
+    if options.set_total:
+        options.set_total(len(picked))
+    rejects: list[Reject] = []
+    present: list[str] = []
+    for line, name in picked:
+        if not _NAME.fullmatch(name) or name in (".", ".."):
+            rejects.append(Reject(name, str(list_path), line, f"not a sequence folder name: {name!r}"))
+        elif not (source.root / folder / name).is_dir():
+            rejects.append(Reject(name, str(list_path), line, "listed sequence folder is missing"))
+        else:
+            present.append(name)
+    if options.progress and len(picked) > len(present):
+        options.progress(len(picked) - len(present))
+    seq_dirs = [source.root / folder / name for name in present]
+    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], present)
+    parsed: list[VideoSequence] = []
+    for name, seq_dir, box_file in zip(present, seq_dirs, box_files, strict=True):
+        sequence = _read_sequence(name, seq_dir, folder, box_file, source.split, rejects)
+        if sequence is not None:
+            parsed.append(sequence)
+        if options.progress:
+            options.progress(1)
+    if source.verify_images:
+        parsed = _verify(source.root, parsed, rejects, options.workers)
+    return video_scan(parsed, rejects)
+
+
+def _read_sequence(name: str, seq_dir: Path, folder: str, box_file: BoxFile, split: str,
+                   rejects: list[Reject]) -> VideoSequence | None:
+    """One sequence from its parsed boxes, label files and meta info; None (with rejects) when unusable."""
+    if box_file.reject or box_file.boxes is None:
+        rejects.extend([box_file.reject] if box_file.reject else [])
+        return None
+    boxes = box_file.boxes
+    flags: dict[str, np.ndarray] = {}
+    for label in LABELS:
+        values, bad = _read_label(seq_dir / label.file, name, len(boxes), label.max_value)
+        if bad:
+            rejects.append(bad)
+            return None
+        flags[label.column] = values
+    meta = _read_meta(seq_dir / META_FILE, name, rejects)
+    visible = visible_from_box(boxes) & (flags["occluded"] == 0) & (flags["cover"] > 0)
+    return VideoSequence(
+        sequence=name, class_name=meta.get("object_class") or None, split=split,
+        path_template=IMAGE_TEMPLATE.format(folder=folder, seq=name), frame_base=1, boxes=boxes, visible=visible,
+        flags={"occluded": flags["occluded"].astype(bool), "cover": flags["cover"],
+               "cut_by_image": flags["cut_by_image"].astype(bool)},
+        major_class=meta.get("major_class") or None,
+    )
+
+
+def _read_label(path: Path, sequence: str, expected: int, max_value: int) -> tuple[np.ndarray, Reject | None]:
+    """A one-value-per-line label file, checked for length and range."""
+    values, bad = read_flags(path, sequence, expected, b"\n")
+    if bad or values is None:
+        return np.zeros(0, np.int8), bad
+    out_of_range = np.flatnonzero(values > max_value)
+    if out_of_range.size:
+        line = int(out_of_range[0]) + 1
+        return values, Reject(sequence, str(path), line, f"value {int(values[line - 1])} outside 0..{max_value}")
+    return values, None
+
+
+def _read_meta(path: Path, sequence: str, rejects: list[Reject]) -> dict[str, str]:
+    """The meta info of a sequence; a missing file or class is recorded (the sequence is kept, class unknown)."""
+    try:
+        meta = parse_meta_info(path)
+    except OSError as exc:
+        rejects.append(Reject(sequence, str(path), None, f"cannot read meta info ({exc.strerror}): kept, no class"))
+        return {}
+    if not meta.get("object_class"):
+        rejects.append(Reject(sequence, str(path), None, "no object_class in meta info: kept, class unknown"))
+    return meta
+
+
+def _verify(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int) -> list[VideoSequence]:
+    """Drop sequences whose images are unusable; mark single missing frames invisible."""
+    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
+    kept: list[VideoSequence] = []
+    for seq, check in zip(parsed, checks, strict=True):
+        if check.reject:
+            rejects.append(check.reject)
+            continue
+        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
+        seq.visible = seq.visible & check.present
+        seq.width, seq.height = check.size
+        kept.append(seq)
+    return kept
+
+
+__all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "read_list", "scan", "select", "split_indices",
+           "vot_excluded"]

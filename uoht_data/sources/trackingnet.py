@@ -1,0 +1,109 @@
+"""TrackingNet: `<root>/TRAIN_<k>/anno/<seq>.txt` (one `x,y,w,h` line per frame) and `TRAIN_<k>/frames/<seq>/<i>.jpg`.
+
+Frames are numbered 0, 1, ... without padding: line i of the anno file is `<i>.jpg`, so frames are matched by
+number (`10.jpg` comes after `9.jpg`), never by sorted file name. Boxes are floats; leading spaces, CRLF and
+negative x/y (boxes partly outside the image) are valid. Visibility is `w > 0 and h > 0`. TrackingNet has no
+classes: they come from an optional `sequence<TAB>class` map, else stay unknown. The split names chunks
+(`"TRAIN_0,TRAIN_3"`) or is `"all"` (every `TRAIN_<k>` folder present).
+"""
+
+import re
+from pathlib import Path
+
+from uoht_data.errors import SourceError
+from uoht_data.sources._common import (
+    Reject,
+    ScanOptions,
+    SourceScan,
+    VideoSequence,
+    escape_template,
+    video_scan,
+    visible_from_box,
+)
+from uoht_data.sources._frames import check_many, missing_frame_rejects
+from uoht_data.sources._text import read_box_files
+from uoht_data.spec import SourceSpec
+
+IMAGE_TEMPLATE = "{chunk}/frames/{seq}/{{frame}}.jpg"
+_CHUNK = re.compile(r"TRAIN_(\d+)")
+
+
+def read_class_map(path: Path) -> dict[str, str]:
+    """`sequence<TAB>class` lines (blank lines skipped); a malformed line stops the build, naming file and line."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SourceError(f"cannot read TrackingNet class map: {exc}", path) from None
+    classes: dict[str, str] = {}
+    for number, line in enumerate(text.splitlines(), start=1):
+        if not line.strip():
+            continue
+        parts = [p.strip() for p in line.split("\t")]
+        if len(parts) != 2 or not all(parts):
+            raise SourceError(f"expected 'sequence<TAB>class', got {line[:60]!r}", path, number)
+        classes[parts[0]] = parts[1]
+    return classes
+
+
+def chunks(root: Path, split: str) -> list[str]:
+    """The chunk folders a split names, in chunk-number order; a named chunk that is absent is an error."""
+    if split == "all":
+        found = [p.name for p in root.iterdir() if p.is_dir() and _CHUNK.fullmatch(p.name)]
+        if not found:
+            raise SourceError("no TRAIN_<k> chunk folders under the TrackingNet root", root)
+    else:
+        found = list(dict.fromkeys(split.split(",")))
+        for name in found:
+            if not (root / name).is_dir():
+                raise SourceError(f"chunk {name} named by split {split!r} is not a folder", root / name)
+    return sorted(found, key=lambda name: int(_CHUNK.fullmatch(name)[1]))
+
+
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the chosen chunks; sequences with a malformed anno file are left out."""
+    if not source.root.is_dir():
+        raise SourceError("TrackingNet root is not a folder", source.root)
+    classes = read_class_map(source.class_map) if source.class_map else {}
+    pairs: list[tuple[str, str]] = []
+    for chunk in chunks(source.root, source.split):
+        anno = source.root / chunk / "anno"
+        if not anno.is_dir():
+            raise SourceError("chunk has no anno folder", anno)
+        pairs.extend((chunk, p.stem) for p in sorted(anno.iterdir()) if p.suffix == ".txt" and p.is_file())
+    if options.set_total:
+        options.set_total(len(pairs))
+    box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs])
+    rejects: list[Reject] = []
+    parsed: list[VideoSequence] = []
+    for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
+        if box_file.reject or box_file.boxes is None:
+            rejects.extend([box_file.reject] if box_file.reject else [])
+        else:
+            parsed.append(VideoSequence(
+                sequence=seq, class_name=classes.get(seq), split=chunk,
+                path_template=IMAGE_TEMPLATE.format(chunk=chunk, seq=escape_template(seq)), frame_base=0,
+                boxes=box_file.boxes, visible=visible_from_box(box_file.boxes),
+            ))
+    if options.progress:
+        options.progress(len(pairs))
+    if source.verify_images:
+        parsed = _verify(source.root, parsed, rejects, options.workers)
+    return video_scan(parsed, rejects)
+
+
+def _verify(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int) -> list[VideoSequence]:
+    """Drop sequences whose images are unusable; mark single missing frames invisible."""
+    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
+    kept: list[VideoSequence] = []
+    for seq, check in zip(parsed, checks, strict=True):
+        if check.reject:
+            rejects.append(check.reject)
+            continue
+        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
+        seq.visible = seq.visible & check.present
+        seq.width, seq.height = check.size
+        kept.append(seq)
+    return kept
+
+
+__all__ = ["chunks", "read_class_map", "scan"]
