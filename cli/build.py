@@ -25,7 +25,7 @@ def build_manifest_command(
     Malformed rows are recorded in OUT/rejects.parquet and summarised (exit 0); with --strict any reject is
     exit 1. A spec or source that cannot be read at all is exit 2.
     """
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         parsed = load_spec(spec)
         with Progress(TextColumn("{task.description:<14}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

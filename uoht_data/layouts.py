@@ -85,7 +85,7 @@ def write_coco_dataset(root: Path, annotation_file: str, image_dir: str, images:
         height, width = (480, 640) if pixels is None else pixels.shape[:2]
         image_rows.append({"id": image_ids[name], "file_name": name, "width": width, "height": height})
         if pixels is not None:
-            _write_images(folder, [pixels], name, first=0)
+            _write_images(folder, [pixels], name.replace("{", "{{").replace("}", "}}"), first=0)  # literal name
     ann_rows = []
     for i, ann in enumerate(annotations):
         x, y, w, h = ann["bbox"]

@@ -15,7 +15,7 @@ PAIRINGS = ("uoht", "ostrack")
 # Splits each kind accepts; TrackingNet's split is a comma list of TRAIN_<k> chunk names instead (or "all").
 SPLITS: dict[str, tuple[str, ...]] = {
     "lasot": ("train", "test", "all"),
-    "got10k": ("train", "val", "vottrain", "votval", "vottrain-clean", "votval-clean"),
+    "got10k": ("train", "val", "vottrain", "votval", "vottrain-clean", "votval-clean", "train-ltr", "val-ltr"),
     "coco": ("train2017", "val2017", "train2014", "val2014"),
     "ruod": ("train", "test"),
     "fishextend": ("train", "val", "test"),

@@ -48,7 +48,7 @@ def _trajectory(rng: np.random.Generator, num_frames: int, size: tuple[int, int]
     return target, distractor
 
 
-def _background(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
+def underwater_background(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
     """Blue-green vertical gradient with soft blotches, BGR uint8."""
     width, height = size
     rows = np.linspace(0.0, 1.0, height)[:, None, None]
@@ -59,7 +59,7 @@ def _background(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
     return np.clip(image + blotches[:, :, None] * np.array([1.0, 0.8, 0.2]), 0, 255)
 
 
-def _draw_fish(image: np.ndarray, box: np.ndarray, colour: tuple[int, int, int], facing: int) -> None:
+def draw_fish(image: np.ndarray, box: np.ndarray, colour: tuple[int, int, int], facing: int) -> None:
     """An ellipse body with a tail triangle, inside `box`."""
     x, y, w, h = box
     body_w = 0.8 * w
@@ -91,12 +91,12 @@ def write_lookalike_benchmark(root: str | Path, num_sequences: int = 6, seed: in
         digits = _PADDINGS[i % len(_PADDINGS)]
         folder = root / name / "imgs"
         folder.mkdir(parents=True, exist_ok=True)
-        background = _background(rng, image_size)
+        background = underwater_background(rng, image_size)
         for frame in range(num_frames):
             image = background + rng.normal(0.0, 4.0, background.shape)
             image = np.clip(image, 0, 255).astype(np.uint8)
-            _draw_fish(image, distractor[frame], _TARGET_BGR if is_similar else _OTHER_BGR, facing=-1)
-            _draw_fish(image, target[frame], _TARGET_BGR, facing=1)
+            draw_fish(image, distractor[frame], _TARGET_BGR if is_similar else _OTHER_BGR, facing=-1)
+            draw_fish(image, target[frame], _TARGET_BGR, facing=1)
             cv2.imwrite(str(folder / f"{frame + 1:0{digits}d}.jpg"), image, [cv2.IMWRITE_JPEG_QUALITY, 90])
         separator = _SEPARATORS[i % len(_SEPARATORS)]
         for file_name, boxes in (("groundtruth_rect.txt", target), ("distractor_rect.txt", distractor)):

@@ -192,15 +192,7 @@ class PairDataset(Dataset):
         if len(shown) == 1:
             self.stats["single_visible_frame"] += 1
             return int(shown[0]), int(shown[0])
-        candidates = shown[shown < len(visible) - 1]  # OSTrack: the template frame is not the last frame
-        gap = self.config.max_sample_interval
-        while True:
-            t = int(candidates[rng.integers(len(candidates))])
-            lo = np.searchsorted(shown, t, side="right")
-            hi = np.searchsorted(shown, t + gap, side="right")
-            if hi > lo:
-                return t, int(shown[rng.integers(lo, hi)])
-            gap += self.config.gap_increase
+        return causal_frames(shown, len(visible), self.config.max_sample_interval, self.config.gap_increase, rng)
 
     def _cut(self, row: int, frame: int, window: CropWindow, sharing: Sequence[CropWindow],
              cache: dict[tuple[int, int], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +218,22 @@ class PairDataset(Dataset):
         return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
 
 
+def causal_frames(shown: np.ndarray, num_frames: int, max_gap: int, gap_increase: int,
+                  rng: np.random.Generator) -> tuple[int, int]:
+    """OSTrack's causal draw over the sorted visible frames `shown` (at least two): template t uniform over those
+    before the last frame, search uniform over those in (t, t + gap]; while there is none, t is redrawn and the
+    gap widened by `gap_increase`."""
+    candidates = shown[shown < num_frames - 1]
+    gap = max_gap
+    while True:
+        t = int(candidates[rng.integers(len(candidates))])
+        lo = np.searchsorted(shown, t, side="right")
+        hi = np.searchsorted(shown, t + gap, side="right")
+        if hi > lo:
+            return t, int(shown[rng.integers(lo, hi)])
+        gap += gap_increase
+
+
 def _read(path: Path, reduce: int) -> np.ndarray:
     """BGR uint8 image decoded at 1/`reduce` of its size."""
     image = cv2.imread(str(path), _REDUCED_FLAGS[reduce])
@@ -244,4 +252,4 @@ def collate_pairs(samples: list[dict[str, Any]]) -> dict[str, Any]:
     return batch
 
 
-__all__ = ["PairDataset", "collate_pairs"]
+__all__ = ["PairDataset", "causal_frames", "collate_pairs"]

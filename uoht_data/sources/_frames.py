@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from uoht_data.sources._common import Reject
+from uoht_data.sources._common import Reject, VideoSequence
 
 
 @dataclass(frozen=True)
@@ -58,3 +58,19 @@ def missing_frame_rejects(root: Path, sequence: str, template: str, base: int, p
     """One reject per annotated frame whose file is missing (those frames are kept but marked invisible)."""
     return [Reject(sequence, str(root / template.format(frame=base + int(i))), None,
                    "frame missing on disk (kept, marked invisible)") for i in np.flatnonzero(~present)]
+
+
+def verify_sequences(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int
+                     ) -> list[VideoSequence]:
+    """`verify_images = true`: drop sequences whose images are unusable, mark single missing frames invisible."""
+    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
+    kept: list[VideoSequence] = []
+    for seq, check in zip(parsed, checks, strict=True):
+        if check.reject:
+            rejects.append(check.reject)
+            continue
+        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
+        seq.visible = seq.visible & check.present
+        seq.width, seq.height = check.size
+        kept.append(seq)
+    return kept

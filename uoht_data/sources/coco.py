@@ -14,6 +14,7 @@ import contextlib
 import io
 import json
 import logging
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import chain
@@ -82,13 +83,11 @@ def load_instances(path: Path) -> dict:
 
 def scan_instances(source: SourceSpec, annotations: Path, images: Path, options: ScanOptions) -> SourceScan:
     """Read one COCO-format detection set: `annotations` (instances JSON) describing the files under `images`."""
-    root = source.root.resolve()
-    images = images.resolve()
-    if not images.is_relative_to(root):
-        raise SourceError(f"image folder {images} is outside the source root {root}", images)
+    root = source.root
+    data = load_instances(annotations)
+    prefix = _image_prefix(root, images)
     if source.verify_images and not images.is_dir():
         raise SourceError("image folder not found", images)
-    data = load_instances(annotations)
     rejects: list[Reject] = []
     anns = _annotation_columns(data["annotations"], annotations, rejects)
     coco = _index(data, annotations, rejects)
@@ -97,26 +96,38 @@ def scan_instances(source: SourceSpec, annotations: Path, images: Path, options:
     cat_ids, cat_inverse = np.unique(anns.category_ids[candidate], return_inverse=True)
     names, supers, cat_known = _categories(coco, cat_ids)
     img_ids, img_inverse = np.unique(anns.image_ids[candidate], return_inverse=True)
-    prefix = images.relative_to(root).as_posix()
-    found = _images(coco, img_ids, annotations, "" if prefix == "." else prefix + "/")
+    found = _images(coco, img_ids, annotations, prefix)
     if source.verify_images:
         found = _verify(root, found, options, rejects)
     elif options.set_total:
         options.set_total(len(candidate))
     ok = cat_known[cat_inverse] & np.array([p is None for p in found.problem], dtype=bool)[img_inverse]
-    for i in np.flatnonzero(~ok):
+    for i in np.flatnonzero(~ok).tolist():  # one reject per left-out annotation, naming its sequence
         sequence = str(anns.ids[candidate[i]])
-        problem = found.problem[img_inverse[i]]
         if not cat_known[cat_inverse[i]]:
             reason = f"category id {cat_ids[cat_inverse[i]]} is not in 'categories'"
             rejects.append(Reject(sequence, str(annotations), None, reason))
-        elif problem is not None:
+        else:
+            problem = found.problem[img_inverse[i]]
             rejects.append(Reject(sequence, problem.path, None, problem.reason))
     keep = candidate[ok]
     if options.progress and not source.verify_images:
         options.progress(len(candidate))
     return _tables(source.split, anns, keep, pa.array(names, pa.string()).take(cat_inverse[ok]),
                    pa.array(supers, pa.string()).take(cat_inverse[ok]), found, img_inverse[ok], rejects)
+
+
+def _image_prefix(root: Path, images: Path) -> str:
+    """The image folder relative to the root as a template prefix ('' or 'dir/'); outside the root is an error.
+
+    Compared as written first, so that a root whose image folder is a symlink to another disk still works.
+    """
+    for folder, base in ((Path(os.path.normpath(images)), Path(os.path.normpath(root))),
+                         (images.resolve(), root.resolve())):
+        if folder.is_relative_to(base):
+            relative = folder.relative_to(base).as_posix()
+            return "" if relative == "." else relative + "/"
+    raise SourceError(f"image folder is outside the source root {root}", images)
 
 
 def _annotation_columns(entries: list, path: Path, rejects: list[Reject]) -> _Annotations:

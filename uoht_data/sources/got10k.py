@@ -17,7 +17,7 @@ import numpy as np
 
 from uoht_data.errors import SourceError
 from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
-from uoht_data.sources._frames import check_many, missing_frame_rejects
+from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._text import BoxFile, read_box_files, read_flags
 from uoht_data.spec import SourceSpec
 
@@ -32,6 +32,9 @@ SPLITS: dict[str, tuple[str, str | None, bool]] = {
     "votval": ("train", "got10k_vot_val_split.txt", False),
     "vottrain-clean": ("train", "got10k_vot_train_split.txt", True),
     "votval-clean": ("train", "got10k_vot_val_split.txt", True),
+    # pytracking/OSTrack's own "train"/"val": a 7934/1401 split of the official train folder.
+    "train-ltr": ("train", "got10k_train_split.txt", False),
+    "val-ltr": ("train", "got10k_val_split.txt", False),
 }
 _NAME = re.compile(r"[A-Za-z0-9_.\-]+")
 
@@ -132,7 +135,7 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
         if options.progress:
             options.progress(1)
     if source.verify_images:
-        parsed = _verify(source.root, parsed, rejects, options.workers)
+        parsed = verify_sequences(source.root, parsed, rejects, options.workers)
     return video_scan(parsed, rejects)
 
 
@@ -184,20 +187,6 @@ def _read_meta(path: Path, sequence: str, rejects: list[Reject]) -> dict[str, st
         rejects.append(Reject(sequence, str(path), None, "no object_class in meta info: kept, class unknown"))
     return meta
 
-
-def _verify(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int) -> list[VideoSequence]:
-    """Drop sequences whose images are unusable; mark single missing frames invisible."""
-    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
-    kept: list[VideoSequence] = []
-    for seq, check in zip(parsed, checks, strict=True):
-        if check.reject:
-            rejects.append(check.reject)
-            continue
-        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
-        seq.visible = seq.visible & check.present
-        seq.width, seq.height = check.size
-        kept.append(seq)
-    return kept
 
 
 __all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "read_list", "scan", "select", "split_indices",

@@ -20,7 +20,7 @@ from uoht_data.sources._common import (
     video_scan,
     visible_from_box,
 )
-from uoht_data.sources._frames import check_many, missing_frame_rejects
+from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._text import read_box_files
 from uoht_data.spec import SourceSpec
 
@@ -87,23 +87,9 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     if options.progress:
         options.progress(len(pairs))
     if source.verify_images:
-        parsed = _verify(source.root, parsed, rejects, options.workers)
+        parsed = verify_sequences(source.root, parsed, rejects, options.workers)
     return video_scan(parsed, rejects)
 
-
-def _verify(root: Path, parsed: list[VideoSequence], rejects: list[Reject], workers: int) -> list[VideoSequence]:
-    """Drop sequences whose images are unusable; mark single missing frames invisible."""
-    checks = check_many(root, [(s.sequence, s.path_template, s.frame_base, len(s.boxes)) for s in parsed], workers)
-    kept: list[VideoSequence] = []
-    for seq, check in zip(parsed, checks, strict=True):
-        if check.reject:
-            rejects.append(check.reject)
-            continue
-        rejects.extend(missing_frame_rejects(root, seq.sequence, seq.path_template, seq.frame_base, check.present))
-        seq.visible = seq.visible & check.present
-        seq.width, seq.height = check.size
-        kept.append(seq)
-    return kept
 
 
 __all__ = ["chunks", "read_class_map", "scan"]

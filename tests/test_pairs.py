@@ -1,0 +1,443 @@
+"""PairDataset: crops land on a painted target after flip, rotation and jitter; augmentation rates; determinism
+across DataLoader workers; degenerate draws redrawn and counted; six-source shares through HybridSampler."""
+
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import DataLoader, default_collate
+
+from uoht_data.layouts import (
+    write_coco_dataset,
+    write_got10k_list,
+    write_got10k_sequence,
+    write_lasot_sequence,
+    write_trackingnet_sequence,
+)
+from uoht_data.manifest.build import build_manifest
+from uoht_data.manifest.load import Manifest, load_manifest
+from uoht_data.pairs.augment import draw_ostrack, draw_uoht
+from uoht_data.pairs.config import PairConfig
+from uoht_data.pairs.crop import CropWindow, padding_mask, reduction, transform_box, warp
+from uoht_data.pairs.dataset import PairDataset, causal_frames, collate_pairs
+from uoht_data.sampling import HybridSampler, SampleItem
+from uoht_data.spec import parse_spec
+
+BACKGROUND, BRIGHT, DIM = 20, 250, 170  # target: left half BRIGHT, right half DIM, both above THRESHOLD
+THRESHOLD = 110
+NO_AUGMENT = PairConfig(uoht_grayscale=0, uoht_hflip=0, uoht_noise=0, uoht_blur=0, uoht_rotate=0,
+                        ostrack_grayscale=0, ostrack_joint_hflip=0, ostrack_crop_hflip=0, brightness_jitter=0)
+
+
+def _paint(box: tuple[float, float, float, float], shape: tuple[int, int] = (240, 320),
+           ellipse: bool = False) -> np.ndarray:
+    """BGR image, dark, with the target box painted: left half brighter than the right (to see a flip)."""
+    image = np.full((*shape, 3), BACKGROUND, np.uint8)
+    x, y, w, h = box
+    if ellipse:
+        mask = np.zeros(shape, np.uint8)
+        cv2.ellipse(mask, (round((x + w / 2 - 0.5) * 16), round((y + h / 2 - 0.5) * 16)),
+                    (round((w / 2 - 0.5) * 16), round((h / 2 - 0.5) * 16)), 0, 0, 360, 255, -1, cv2.LINE_8, 4)
+        image[mask > 0] = DIM
+        left = np.zeros(shape, bool)
+        left[:, : int(x + w / 2)] = True
+        image[(mask > 0) & left] = BRIGHT
+    else:
+        x, y, w, h = (int(v) for v in box)
+        image[y : y + h, x : x + w] = DIM
+        image[y : y + h, x : x + w // 2] = BRIGHT
+    return image
+
+
+def _build(tmp_path: Path, sources: list[dict]) -> Manifest:
+    spec = parse_spec({"name": "t", "seed": 0, "sources": sources}, tmp_path / "spec.toml")
+    build_manifest(spec, tmp_path / "manifest")
+    return load_manifest(tmp_path / "manifest")
+
+
+def _ruod(root: Path, boxes: list[tuple[float, float, float, float]], shape=(240, 320), ellipse=False) -> dict:
+    """A RUOD-layout source, one image per box (the box painted on it)."""
+    images = {f"{i:06d}.jpg": _paint(b, shape, ellipse) for i, b in enumerate(boxes)}
+    annotations = [{"file_name": f"{i:06d}.jpg", "bbox": list(b), "category_id": 1} for i, b in enumerate(boxes)]
+    write_coco_dataset(root, "RUOD_ANN/instances_train.json", "RUOD_pic/train", images, annotations,
+                       [{"id": 1, "name": "fish"}], extra={"type": "instances"})
+    return {"kind": "ruod", "name": "ruod", "root": str(root)}
+
+
+def _lasot(root: Path, boxes: np.ndarray, shape=(240, 320), occlusion=None, name="lasot") -> dict:
+    write_lasot_sequence(root, "fish-1", boxes, full_occlusion=occlusion,
+                         images=[_paint(tuple(b), shape) for b in boxes])
+    return {"kind": "lasot", "name": name, "root": str(root), "split": "all"}
+
+
+def _rgb255(tensor: torch.Tensor, config: PairConfig = NO_AUGMENT) -> np.ndarray:
+    """(3, H, W) normalised tensor -> (H, W) mean intensity 0..255."""
+    x = tensor.numpy() * np.asarray(config.std)[:, None, None] + np.asarray(config.mean)[:, None, None]
+    return 255.0 * x.mean(axis=0)
+
+
+def _painted_box(intensity: np.ndarray) -> np.ndarray:
+    ys, xs = np.nonzero(intensity > THRESHOLD)
+    return np.array([xs.min(), ys.min(), xs.max() + 1 - xs.min(), ys.max() + 1 - ys.min()], dtype=float)
+
+
+def _assert_box_on_target(box_normalised: torch.Tensor, intensity: np.ndarray, tol: float = 2.0) -> np.ndarray:
+    box = box_normalised.numpy() * intensity.shape[0]
+    painted = _painted_box(intensity)
+    edges = np.abs(np.r_[box[:2], box[:2] + box[2:]] - np.r_[painted[:2], painted[:2] + painted[2:]])
+    assert edges.max() < tol, (box, painted)
+    return box
+
+
+def _left_brighter(intensity: np.ndarray, box: np.ndarray) -> bool:
+    x, y, w, h = box
+    rows = intensity[int(y + 0.3 * h) : int(y + 0.7 * h)]
+    return rows[:, int(x + 0.1 * w) : int(x + 0.4 * w)].mean() > rows[:, int(x + 0.6 * w) : int(x + 0.9 * w)].mean()
+
+
+# ---- crop geometry -----------------------------------------------------------------------------------------
+
+
+def test_unflipped_unrotated_window_equals_slice():
+    image = np.random.default_rng(0).integers(0, 255, (100, 120, 3), dtype=np.uint8)
+    window = CropWindow(cx=50.0, cy=40.0, side=32, out_size=32)
+    assert np.array_equal(warp(image, window.matrix(), 32), image[24:56, 34:66])
+    flipped = CropWindow(cx=50.0, cy=40.0, side=32, out_size=32, hflip=True)
+    assert np.array_equal(warp(image, flipped.matrix(), 32), image[24:56, 34:66][:, ::-1])
+    box = transform_box(np.array([40.0, 30.0, 10.0, 6.0]), flipped.matrix())
+    np.testing.assert_allclose(box, [32 - (40 - 34) - 10, 30 - 24, 10, 6], atol=1e-5)
+
+
+def test_ellipse_and_corner_boxes_under_rotation():
+    window = CropWindow(cx=50.0, cy=50.0, side=100, out_size=100, angle=90.0)
+    # A quarter turn maps a w x h box to an h x w box either way.
+    np.testing.assert_allclose(transform_box(np.array([40.0, 45.0, 20.0, 10.0]), window.matrix()),
+                               [45, 40, 10, 20], atol=1e-4)
+    turned = CropWindow(cx=50.0, cy=50.0, side=100, out_size=100, angle=10.0)
+    corners = transform_box(np.array([20.0, 30.0, 60.0, 40.0]), turned.matrix(), "corners")
+    ellipse = transform_box(np.array([20.0, 30.0, 60.0, 40.0]), turned.matrix(), "ellipse")
+    c, s = np.cos(np.radians(10)), np.sin(np.radians(10))
+    np.testing.assert_allclose(corners[2:], [2 * (30 * c + 20 * s), 2 * (30 * s + 20 * c)], atol=1e-4)
+    np.testing.assert_allclose(ellipse[2:], [2 * np.hypot(30 * c, 20 * s), 2 * np.hypot(30 * s, 20 * c)], atol=1e-4)
+
+
+def test_padding_mask_marks_outside_of_image():
+    window = CropWindow(cx=10.0, cy=20.0, side=40, out_size=80)  # source x in [-10, 30], y in [0, 40]
+    mask = padding_mask(window.matrix(), (30, 100), 80)
+    assert mask[:, :20].all() and not mask[:60, 20:].any() and mask[60:].all()
+
+
+def test_reduction_never_upsamples():
+    assert reduction([CropWindow(0, 0, 1100, 256)]) == 4
+    assert reduction([CropWindow(0, 0, 1100, 256), CropWindow(0, 0, 200, 128)]) == 1
+    assert reduction([CropWindow(0, 0, 300, 256)]) == 1
+
+
+# ---- the box follows every geometric step -------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("rotated_box", "ellipse"), [("ellipse", True), ("corners", False)])
+def test_uoht_search_box_lands_on_target_after_flip_rotation_and_crop(tmp_path, rotated_box, ellipse):
+    target = (180.0, 70.0, 60.0, 40.0)
+    m = _build(tmp_path, [_ruod(tmp_path / "ruod", [target], ellipse=ellipse)])
+    for flip, rotate in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+        config = PairConfig(uoht_grayscale=0, uoht_noise=0, uoht_blur=0, uoht_hflip=flip, uoht_rotate=rotate,
+                            rotate_degrees=(10.0, 10.0), rotated_box=rotated_box)
+        ds = PairDataset(m, config)
+        for seed in range(4):
+            s = ds.sample(0, seed)
+            names = s["meta"]["augmentations"]
+            assert ("hflip" in names) == bool(flip) and ("rotate" in names) == bool(rotate)
+            box = _assert_box_on_target(s["search_box"], _rgb255(s["search"]))
+            if not rotate:
+                assert _left_brighter(_rgb255(s["search"]), box) != bool(flip)
+            template = _assert_box_on_target(s["template_box"], _rgb255(s["template"]))
+            assert _left_brighter(_rgb255(s["template"]), template)  # the template is never augmented
+            # template: no jitter, so the box is centred with side sqrt(wh) * 2 -> 128 px
+            np.testing.assert_allclose(s["template_box"].numpy()[:2] + s["template_box"].numpy()[2:] / 2, 0.5,
+                                       atol=1e-5)
+
+
+def test_rotation_corners_box_is_wider_than_ellipse_target(tmp_path):
+    """Corners' box of a rotated ellipse target overshoots the painted region: the two modes differ."""
+    m = _build(tmp_path, [_ruod(tmp_path / "ruod", [(180.0, 70.0, 60.0, 40.0)], ellipse=True)])
+    config = PairConfig(uoht_grayscale=0, uoht_noise=0, uoht_blur=0, uoht_hflip=0, uoht_rotate=1,
+                        rotate_degrees=(10.0, 10.0), rotated_box="corners")
+    s = PairDataset(m, config).sample(0, 0)
+    box = s["search_box"].numpy() * 256
+    assert box[2] - _painted_box(_rgb255(s["search"]))[2] > 3.0
+
+
+def test_ostrack_video_boxes_follow_joint_and_per_crop_flips(tmp_path):
+    boxes = np.array([[40 + 4 * i, 60 + i, 50, 36] for i in range(24)])
+    m = _build(tmp_path, [_lasot(tmp_path / "lasot", boxes)])
+    for joint, crop in ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (1.0, 1.0)):
+        config = PairConfig(ostrack_grayscale=0, brightness_jitter=0, ostrack_joint_hflip=joint,
+                            ostrack_crop_hflip=crop)
+        s = PairDataset(m, config).sample(0, 7)
+        assert s["meta"]["search_frame"] > s["meta"]["template_frame"]
+        mirrored = bool(joint) != bool(crop)
+        for key in ("search", "template"):
+            intensity = _rgb255(s[key])
+            box = _assert_box_on_target(s[f"{key}_box"], intensity)
+            assert _left_brighter(intensity, box) != mirrored
+
+
+def test_reduced_decode_keeps_box_and_pixels(tmp_path):
+    """A 1280x720 frame with a 160x120 target: crops are downscaled > 2x, so JPEGs are decoded reduced."""
+    target = (700.0, 300.0, 160.0, 120.0)
+    m = _build(tmp_path, [_ruod(tmp_path / "ruod", [target], shape=(720, 1280))])
+    full = PairDataset(m, PairConfig(reduced_decode=False)).sample(0, 3)
+    reduced = PairDataset(m, PairConfig()).sample(0, 3)
+    for key in ("template_box", "search_box", "search_mask", "template_mask", "heatmap"):
+        assert torch.equal(full[key], reduced[key])
+    for key in ("template", "search"):
+        _assert_box_on_target(reduced[f"{key}_box"], _rgb255(reduced[key]))
+        difference = np.abs(_rgb255(full[key]) - _rgb255(reduced[key]))
+        assert np.median(difference) < 2.0 and difference.mean() < 4.0
+
+
+def test_padding_mask_matches_zero_pixels(tmp_path):
+    m = _build(tmp_path, [_ruod(tmp_path / "ruod", [(2.0, 3.0, 50.0, 40.0)])])  # at the corner: padding
+    s = PairDataset(m, NO_AUGMENT).sample(0, 0)
+    mask = s["search_mask"].numpy()
+    assert 0.1 < mask.mean() < 0.9
+    intensity = _rgb255(s["search"])
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0  # the border pixel blends bilinearly
+    assert np.abs(intensity[inner]).max() < 1.0  # padding is black
+    assert intensity[~mask].min() > BACKGROUND - 8
+
+
+# ---- augmentation decisions ----------------------------------------------------------------------------------
+
+
+def _within_4_sigma(hits: np.ndarray, p: float) -> None:
+    n = len(hits)
+    assert abs(hits.mean() - p) < 4 * np.sqrt(p * (1 - p) / n) + 1e-12, (hits.mean(), p)
+
+
+def test_uoht_rates_match_the_paper_and_are_independent():
+    config = PairConfig()
+    draws = [draw_uoht(np.random.default_rng(seed), config) for seed in range(5000)]
+    for name, p in (("grayscale", 0.10), ("hflip", 0.15), ("noise", 0.05), ("blur", 0.05), ("rotate", 0.05)):
+        _within_4_sigma(np.array([getattr(d, name) for d in draws]), p)
+    _within_4_sigma(np.array([d.grayscale and d.hflip for d in draws]), 0.10 * 0.15)
+    angles = np.array([d.angle for d in draws if d.rotate])
+    assert (angles >= 0).all() and (angles <= 10).all() and angles.std() > 2  # one-sided U(0, 10)
+    assert all(d.angle == 0 for d in draws if not d.rotate)
+
+
+def test_ostrack_rates_and_brightness_range():
+    config = PairConfig()
+    draws = [draw_ostrack(np.random.default_rng(seed), config) for seed in range(4000)]
+    _within_4_sigma(np.array([d.grayscale for d in draws]), 0.05)
+    for name in ("hflip", "template_hflip", "search_hflip"):
+        _within_4_sigma(np.array([getattr(d, name) for d in draws]), 0.5)
+    factors = np.array([[d.template_brightness, d.search_brightness] for d in draws])
+    assert factors.min() >= 0.8 and factors.max() <= 1.2 and abs(factors.mean() - 1.0) < 0.01
+    assert np.corrcoef(factors.T)[0, 1] < 0.1  # per crop, not shared
+
+
+def test_applied_augmentations_are_reported_and_photometric_steps_act(tmp_path):
+    m = _build(tmp_path, [_ruod(tmp_path / "ruod", [(120.0, 90.0, 60.0, 40.0)])])
+    plain = PairDataset(m, NO_AUGMENT).sample(0, 5)
+    gray = PairDataset(m, PairConfig(uoht_grayscale=1, uoht_hflip=0, uoht_noise=0, uoht_blur=0,
+                                     uoht_rotate=0)).sample(0, 5)
+    assert gray["meta"]["augmentations"] == ["grayscale"]
+    rgb = gray["search"].numpy() * np.asarray(NO_AUGMENT.std)[:, None, None] + \
+        np.asarray(NO_AUGMENT.mean)[:, None, None]
+    assert np.abs(rgb[0] - rgb[1]).max() < 1.5 / 255 and np.abs(rgb[1] - rgb[2]).max() < 1.5 / 255
+    noisy = PairDataset(m, PairConfig(uoht_grayscale=0, uoht_hflip=0, uoht_noise=1, uoht_blur=0,
+                                      uoht_rotate=0)).sample(0, 5)
+    noise = (_rgb255(noisy["search"]) - _rgb255(plain["search"]))[~plain["search_mask"].numpy()]
+    assert 1.0 < noise.std() < 8.0  # std sqrt(10)..sqrt(50) grey levels per channel, averaged over 3 channels
+    blurred = PairDataset(m, PairConfig(uoht_grayscale=0, uoht_hflip=0, uoht_noise=0, uoht_blur=1,
+                                        uoht_rotate=0)).sample(0, 5)
+    edge = np.abs(np.diff(_rgb255(plain["search"]), axis=1)).max()
+    assert np.abs(np.diff(_rgb255(blurred["search"]), axis=1)).max() < 0.8 * edge
+    assert torch.equal(blurred["search_box"], plain["search_box"])  # photometric steps leave the box alone
+    everything = PairDataset(m, PairConfig(uoht_grayscale=1, uoht_hflip=1, uoht_noise=1, uoht_blur=1,
+                                           uoht_rotate=1)).sample(0, 5)
+    assert everything["meta"]["augmentations"] == ["grayscale", "hflip", "noise", "blur", "rotate"]
+
+
+def test_albumentations_transforms_are_valid_in_strict_mode():
+    from uoht_data.pairs.augment import Photometric
+
+    photometric = Photometric(PairConfig(), strict=True)
+    image = np.random.default_rng(0).integers(0, 255, (64, 64, 3), dtype=np.uint8)
+    for transform in (photometric.grayscale, photometric.noise, photometric.blur):
+        a = Photometric.apply(transform, image, np.random.default_rng(1))
+        b = Photometric.apply(transform, image, np.random.default_rng(1))
+        assert np.array_equal(a, b) and a.shape == image.shape and a.dtype == np.uint8
+
+
+# ---- video frame sampling ---------------------------------------------------------------------------------
+
+
+def test_causal_frames_stay_visible_forward_and_within_the_gap():
+    visible = np.ones(40, bool)
+    visible[5:20] = False
+    shown = np.flatnonzero(visible)
+    rng = np.random.default_rng(0)
+    pairs = np.array([causal_frames(shown, 40, 3, 5, rng) for _ in range(3000)])
+    t, s = pairs.T
+    assert visible[t].all() and visible[s].all() and (s > t).all()
+    assert set(np.unique(t)) <= set(shown[:-1]) and {0, 20, 38} <= set(np.unique(t))  # never the last frame
+    near = (t < 4) | (t >= 20)
+    assert (s[near] - t[near] <= 3).all()
+    # Two visible frames 27 apart: only a widened gap (3 + 5k >= 27) can pair them.
+    assert {causal_frames(np.array([3, 30]), 40, 3, 5, rng) for _ in range(20)} == {(3, 30)}
+
+
+# ---- determinism -----------------------------------------------------------------------------------------------
+
+
+def _two_source_manifest(tmp_path: Path) -> Manifest:
+    boxes = np.array([[30 + 3 * i, 40 + i, 40, 30] for i in range(24)])
+    return _build(tmp_path, [_lasot(tmp_path / "lasot", boxes),
+                             _ruod(tmp_path / "ruod", [(60.0, 50.0, 40.0, 30.0), (150.0, 100.0, 50.0, 60.0)])])
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    for key in a:
+        if key == "meta":
+            assert a[key] == b[key]
+        else:
+            assert torch.equal(a[key], b[key]), key
+
+
+def test_sample_is_a_function_of_row_and_seed(tmp_path):
+    m = _two_source_manifest(tmp_path)
+    config = PairConfig(uoht_grayscale=0.5, uoht_noise=0.5, uoht_blur=0.5, uoht_rotate=0.5)
+    one, other = PairDataset(m, config), PairDataset(m, config)
+    for row in range(len(m)):
+        for seed in (0, 1, 12345):
+            first = one.sample(row, seed)
+            other.sample((row + 1) % len(m), seed + 1)  # unrelated draws in between change nothing
+            _assert_same(first, other.sample(row, seed))
+    assert not torch.equal(one.sample(0, 0)["search"], one.sample(0, 1)["search"])
+    _assert_same(one[SampleItem(1, 99)], one.sample(1, 99))
+    _assert_same(one[1], other[1])  # plain int: seeded from (dataset seed, row)
+    assert not torch.equal(one[1]["search"], PairDataset(m, config, seed=1)[1]["search"])
+
+
+def test_batches_are_identical_for_0_and_2_workers(tmp_path):
+    m = _two_source_manifest(tmp_path)
+    ds = PairDataset(m, PairConfig(uoht_grayscale=0.5, uoht_noise=0.5, uoht_blur=0.5, uoht_rotate=0.5))
+    runs = []
+    for workers in (0, 2):
+        sampler = HybridSampler(m, num_samples=24, seed=3)
+        loader = DataLoader(ds, batch_size=6, sampler=sampler, num_workers=workers, collate_fn=collate_pairs)
+        runs.append(list(loader))
+    assert len(runs[0]) == len(runs[1]) == 4
+    for a, b in zip(*runs, strict=True):
+        _assert_same(a, b)
+    assert {meta["source"] for batch in runs[0] for meta in batch["meta"]} == {"lasot", "ruod"}
+
+
+def test_collate_keeps_meta_lists_of_different_lengths(tmp_path):
+    m = _two_source_manifest(tmp_path)
+    ds = PairDataset(m)
+    samples = [ds.sample(1, seed) for seed in range(40)]
+    lengths = {len(s["meta"]["augmentations"]) for s in samples}
+    assert len(lengths) > 1
+    with pytest.raises(RuntimeError):
+        default_collate(samples)
+    batch = collate_pairs(samples)
+    assert batch["search"].shape == (40, 3, 256, 256) and batch["heatmap"].shape == (40, 16, 16)
+    assert batch["template_mask"].dtype == torch.bool
+    assert [b["augmentations"] for b in batch["meta"]] == [s["meta"]["augmentations"] for s in samples]
+
+
+def test_heatmap_peaks_at_the_search_box_centre(tmp_path):
+    m = _two_source_manifest(tmp_path)
+    s = PairDataset(m).sample(0, 4)
+    x, y, w, h = s["search_box"].numpy() * 16
+    peak = np.unravel_index(int(s["heatmap"].argmax()), (16, 16))
+    assert s["heatmap"].max() == 1.0 and peak == (round(y + h / 2), round(x + w / 2))
+
+
+# ---- degenerate draws ------------------------------------------------------------------------------------------
+
+
+def test_degenerate_draws_are_redrawn_and_counted(tmp_path):
+    boxes = np.array([[40 + 2 * i, 60, 50, 36] for i in range(30)])
+    boxes[:10, 0] = 3000  # far right of a 320-wide image, yet annotated visible: every crop is all padding
+    m = _build(tmp_path, [_lasot(tmp_path / "lasot", boxes),
+                          _ruod(tmp_path / "ruod", [(5000.0, 50.0, 40.0, 30.0), (100.0, 80.0, 50.0, 40.0)])])
+    ds = PairDataset(m)
+    samples = [ds.sample(0, seed) for seed in range(60)]
+    assert all(s["meta"]["template_frame"] >= 10 and s["meta"]["search_frame"] >= 10 for s in samples)
+    reasons = Counter(r for s in samples for r in s["meta"]["redraws"])
+    assert reasons["template_all_padding"] > 0
+    assert ds.stats == reasons  # stats and per-sample meta agree
+    ruod_bad = m.find("ruod", m.column("sequence")[1])
+    s = ds.sample(ruod_bad, 0)  # its one box is off the image: another RUOD row is taken
+    assert s["meta"]["source"] == "ruod" and s["meta"]["row"] == 2 and "sequence_redrawn" in s["meta"]["redraws"]
+    assert ds.stats["sequence_redrawn"] == 1 and ds.stats["template_all_padding"] >= reasons["template_all_padding"]
+
+
+def test_box_leaving_the_crop_is_redrawn(tmp_path):
+    m = _two_source_manifest(tmp_path)
+    ds = PairDataset(m, PairConfig(search_center_jitter=12.0))
+    for seed in range(30):
+        box = ds.sample(1, seed)["search_box"].numpy()
+        assert (0 <= box[:2] + box[2:] / 2).all() and (box[:2] + box[2:] / 2 < 1).all()
+    assert ds.stats["box_outside_crop"] > 0
+
+
+# ---- six sources end to end ---------------------------------------------------------------------------------
+
+
+def _small(box, shape=(48, 64)) -> np.ndarray:
+    return _paint(box, shape)
+
+
+def _six_sources(tmp_path: Path) -> list[dict]:
+    rng = np.random.default_rng(0)
+    video_boxes = [np.column_stack([rng.integers(4, 20, 20), rng.integers(4, 14, 20), np.full(20, 24),
+                                    np.full(20, 18)]) for _ in range(2)]
+    for k, boxes in enumerate(video_boxes):
+        write_lasot_sequence(tmp_path / "lasot", f"fish-{k + 1}", boxes, images=[_small(b) for b in boxes])
+        write_got10k_sequence(tmp_path / "got10k", "train", f"GOT-10k_Train_{k + 1:06d}", boxes,
+                              meta={"object_class": "fish"}, images=[_small(b) for b in boxes])
+        write_trackingnet_sequence(tmp_path / "trackingnet", "TRAIN_0", f"seq{k}", boxes,
+                                   images=[_small(b) for b in boxes])
+    write_got10k_list(tmp_path / "got10k", "train", ["GOT-10k_Train_000001", "GOT-10k_Train_000002"])
+    det_boxes = [(float(x), float(y), 20.0, 16.0) for x, y in zip(rng.integers(2, 40, 6), rng.integers(2, 30, 6),
+                                                                   strict=True)]
+    for kind, folder, ann in (("coco", "train2017", "annotations/instances_train2017.json"),
+                              ("ruod", "RUOD_pic/train", "RUOD_ANN/instances_train.json"),
+                              ("fishextend", "images", "annotations/train.json")):
+        boxes = det_boxes + ([(500.0, 10.0, 20.0, 16.0)] if kind != "coco" else [])  # one off-image box
+        images = {f"{i}.jpg": _small(b) for i, b in enumerate(boxes)}
+        annotations = [{"file_name": f"{i}.jpg", "bbox": list(b), "category_id": 1} for i, b in enumerate(boxes)]
+        write_coco_dataset(tmp_path / kind, ann, folder, images, annotations, [{"id": 1, "name": "fish"}],
+                           extra={"type": "instances"} if kind == "ruod" else None)
+    return [{"kind": "lasot", "name": "lasot", "root": str(tmp_path / "lasot"), "split": "all"},
+            {"kind": "got10k", "name": "got10k", "root": str(tmp_path / "got10k")},
+            {"kind": "trackingnet", "name": "trackingnet", "root": str(tmp_path / "trackingnet")},
+            {"kind": "coco", "name": "coco", "root": str(tmp_path / "coco")},
+            {"kind": "ruod", "name": "ruod", "root": str(tmp_path / "ruod")},
+            {"kind": "fishextend", "name": "fishextend", "root": str(tmp_path / "fishextend")}]
+
+
+@pytest.mark.slow
+def test_six_source_shares_through_hybrid_sampler(tmp_path):
+    m = _build(tmp_path, _six_sources(tmp_path))
+    assert sorted(m.pairing.items()) == [("coco", "ostrack"), ("fishextend", "uoht"), ("got10k", "ostrack"),
+                                         ("lasot", "ostrack"), ("ruod", "uoht"), ("trackingnet", "ostrack")]
+    sampler = HybridSampler(m, num_samples=3000, seed=0)
+    ds = PairDataset(m)
+    drawn = Counter(m.column("source")[item.index] for item in sampler)
+    produced = Counter(ds[item]["meta"]["source"] for item in sampler)
+    assert produced == drawn  # no source loses samples to redraws
+    expected = sampler.expected_shares()
+    assert expected["ruod"] + expected["fishextend"] == pytest.approx(1 / 3)
+    for source, share in expected.items():
+        assert abs(produced[source] / 3000 - share) < 0.02, (source, produced[source] / 3000, share)
+    assert ds.stats["sequence_redrawn"] > 0  # the off-image underwater boxes were redrawn, not dropped
