@@ -3,6 +3,8 @@
 import typer
 
 from uoht_cli import build, stats
+from uoht_cli import eval as eval_cli
+from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
 
 app = typer.Typer(
@@ -15,8 +17,10 @@ app = typer.Typer(
 
 # Explicit registration, one line per stage (no plugin discovery).
 app.command("build-manifest")(build.build_manifest_command)
+app.command("eval")(eval_cli.eval_command)
 app.command("score")(score_cli.score_command)
 app.command("stats")(stats.stats_command)
+app.command("preview-pairs")(preview_cli.preview_pairs_command)
 
 
 def main() -> None:

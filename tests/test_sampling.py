@@ -313,3 +313,23 @@ def test_real_ddp_two_gloo_processes(manifest: Manifest, tmp_path: Path) -> None
     assert not {tuple(x) for x in rank0} & {tuple(x) for x in rank1}  # item seeds are unique per position
     interleaved = [x for pair in zip(rank0, rank1, strict=True) for x in pair]
     assert interleaved == expected[:100]
+
+
+def test_columns_with_nulls_chunks_and_offsets_read_without_to_numpy(tmp_path: Path) -> None:
+    import pyarrow as pa
+
+    from uoht_data.manifest import schema
+    from uoht_data.sampling import NO_CLASS, column_codes, int_column
+
+    rows = pa.table({"source": ["t"] * 5, "sequence": [f"s{i}" for i in range(5)], "kind": ["video"] * 5,
+                     "class_name": ["x", None, "y", None, "x"], "domain": ["open-air"] * 5,
+                     "num_frames": [30, 40, 10, 50, 60], "num_visible": [30, None, 10, 50, 3]})
+    table = schema.conform(rows, schema.SEQUENCES)
+    chunked = pa.concat_tables([table.slice(0, 2), table.slice(2)])  # two chunks, the second at an offset
+    info = {"spec": {"name": "mem"}, "sources": {"t": {"root": str(tmp_path), "weight": 1.0, "kind": "trackingnet"}}}
+    manifest = Manifest(tmp_path, info, chunked)
+    assert int_column(manifest, "num_visible").tolist() == [30, -1, 10, 50, 3]
+    codes, names = column_codes(manifest, "class_name")
+    assert [names[c] for c in codes] == ["x", NO_CLASS, "y", NO_CLASS, "x"]
+    sampler = HybridSampler(manifest, 10, group_by="class")
+    assert sampler.expected_shares("class") == pytest.approx({"x": 0.5, "y": 0.0, NO_CLASS: 0.5})  # s2, s4 too short

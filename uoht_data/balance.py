@@ -15,7 +15,7 @@ import numpy as np
 from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError
 from uoht_data.manifest.load import Manifest, load_manifest
-from uoht_data.sampling import Eligibility, GroupBy, build_index, group_codes
+from uoht_data.sampling import Eligibility, GroupBy, build_index, column_codes, group_codes, int_column
 from uoht_data.spec import load_spec
 
 TOP_CLASSES = 10  # classes listed per domain in the report
@@ -63,9 +63,11 @@ def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, 
     """JSON-ready report: {"sources", "domains", "classes", "summary"} of the expected shares per draw."""
     index = build_index(manifest, weights, group_by, eligibility)
     prob = index.sequence_probabilities()
-    under = manifest.column("domain") == "underwater"
-    frames = manifest.column("num_frames").astype(np.int64)
-    visible = manifest.column("num_visible").astype(np.int64)
+    domain_codes, domain_names = column_codes(manifest, "domain")
+    domain_of = {name: domain_codes == code for code, name in enumerate(domain_names)}
+    no_rows = np.zeros(len(manifest), dtype=bool)
+    under = domain_of.get("underwater", no_rows)
+    frames, visible = int_column(manifest, "num_frames"), int_column(manifest, "num_visible")
     eligible = index.eligible
     source_codes, source_names = group_codes(manifest, "source")
     class_codes, class_names = group_codes(manifest, "class")
@@ -91,13 +93,12 @@ def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, 
             "sample_share": float(share[i]),
             "underwater_share": float(uw_share[i] / share[i]) if share[i] > 0 else 0.0,
         }
-    domain_column = manifest.column("domain")
     domains = {}
     for domain in DOMAINS:
-        mask = domain_column == domain
+        mask = domain_of.get(domain, no_rows)
         domains[domain] = {"sequences": int(mask.sum()), "eligible": int((mask & eligible).sum()),
                            "frames": int(frames[mask].sum()), "sample_share": float(prob[mask].sum())}
-    classes = {domain: _class_balance(prob, domain_column == domain, class_codes, class_names, top)
+    classes = {domain: _class_balance(prob, domain_of.get(domain, no_rows), class_codes, class_names, top)
                for domain in DOMAINS}
     ratio = _ratio(domains["open-air"]["sample_share"], domains["underwater"]["sample_share"])
     summary = {"manifest": str(manifest.root), "name": manifest.name, "group_by": group_by,

@@ -39,3 +39,7 @@ class BenchmarkError(UohtError):
 
 class CheckpointError(UohtError):
     """A weights file cannot be read or does not fit the model (missing, unexpected or wrong-shape tensors)."""
+
+
+class TrainError(UohtError):
+    """A training run cannot start or resume: invalid config (TOML or flags), run folder in the way, no last.pt."""

@@ -113,8 +113,9 @@ def build_index(manifest: Manifest, weights: Mapping[str, float] | None = None, 
     """
     if group_by not in GROUP_COLUMNS:
         raise SamplingError(f"group_by = {group_by!r}; allowed: {', '.join(GROUP_COLUMNS)}", manifest.root)
-    is_image = pc.equal(manifest.sequences.column("kind"), "image").to_numpy()
-    eligible = eligibility.mask(is_image, manifest.column("num_frames"), manifest.column("num_visible"))
+    kind_codes, kinds = column_codes(manifest, "kind")
+    is_image = kind_codes == (kinds.index("image") if "image" in kinds else -1)
+    eligible = eligibility.mask(is_image, int_column(manifest, "num_frames"), int_column(manifest, "num_visible"))
     codes, names = group_codes(manifest, group_by)
     if group_by == "source":
         defaults = manifest.weights
@@ -161,19 +162,46 @@ def group_codes(manifest: Manifest, group_by: str) -> tuple[np.ndarray, list[str
 
     Null classes get the name NO_CLASS; sources follow manifest.json's order, including sources without rows.
     """
-    column = manifest.sequences.column(GROUP_COLUMNS[group_by])
-    encoded = pc.dictionary_encode(column.combine_chunks() if column.num_chunks != 1 else column.chunk(0))
-    names = [str(v) for v in encoded.dictionary.to_pylist()]
-    indices = encoded.indices
-    if indices.null_count:
-        indices = pc.fill_null(indices, pa.scalar(len(names), indices.type))
-        names.append(NO_CLASS)
-    codes = indices.to_numpy(zero_copy_only=False).astype(np.int64)
+    codes, names = column_codes(manifest, GROUP_COLUMNS[group_by])
     if group_by == "source":
         order = list(manifest.info["sources"])
-        remap = np.array([order.index(n) for n in names], dtype=np.int64) if names else np.zeros(0, np.int64)
-        return remap[codes], order
+        remap = np.array([order.index(n) for n in names], dtype=np.int64)
+        return remap[codes] if len(codes) else codes, order
     return codes, names
+
+
+def column_codes(manifest: Manifest, column: str) -> tuple[np.ndarray, list[str]]:
+    """Dictionary codes (int64 per row) and values of a string column; nulls become a last value NO_CLASS."""
+    chunked = manifest.sequences.column(column)
+    encoded = pc.dictionary_encode(chunked.combine_chunks() if chunked.num_chunks != 1 else chunked.chunk(0))
+    names = [str(v) for v in encoded.dictionary.to_pylist()]
+    codes = _int_array(encoded.indices, fill=len(names))
+    if encoded.indices.null_count:
+        names.append(NO_CLASS)
+    return codes, names
+
+
+def int_column(manifest: Manifest, column: str) -> np.ndarray:
+    """An integer column as int64 numpy (nulls as -1)."""
+    chunked = manifest.sequences.column(column)
+    return _int_array(chunked.combine_chunks() if chunked.num_chunks != 1 else chunked.chunk(0), fill=-1)
+
+
+def _int_array(array: pa.Array, fill: int) -> np.ndarray:
+    """Integer arrow array -> int64 numpy read from its buffers, nulls as `fill`.
+
+    pyarrow's `to_numpy` initialises its pandas bridge, importing pandas (~0.2 s) when it is installed; reading
+    the buffers keeps loading a manifest and building a sampler index free of it.
+    """
+    if len(array) == 0:
+        return np.zeros(0, dtype=np.int64)
+    dtype = np.dtype(str(array.type))
+    data = np.frombuffer(array.buffers()[1], dtype=dtype, count=len(array), offset=array.offset * dtype.itemsize)
+    if not array.null_count:
+        return data.astype(np.int64)
+    bits = np.frombuffer(array.buffers()[0], dtype=np.uint8)
+    valid = np.unpackbits(bits, count=array.offset + len(array), bitorder="little")[array.offset:].astype(bool)
+    return np.where(valid, data, fill).astype(np.int64)
 
 
 def _resolve_weights(defaults: dict[str, float], overrides: Mapping[str, float], known: tuple[str, ...],
@@ -352,5 +380,5 @@ def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
     return rank, world_size
 
 
-__all__ = ["Eligibility", "HybridSampler", "SampleItem", "SamplingIndex", "build_index", "expected_shares",
-           "group_codes", "item_seeds"]
+__all__ = ["Eligibility", "HybridSampler", "SampleItem", "SamplingIndex", "build_index", "column_codes",
+           "expected_shares", "group_codes", "int_column", "item_seeds"]

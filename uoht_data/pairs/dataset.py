@@ -124,7 +124,9 @@ class PairDataset(Dataset):
                             self.manifest.root)
 
     def _other_row(self, row: int, rng: np.random.Generator) -> int:
+        """Another row of `row`'s source with a visible frame, uniformly (`row` itself if it is the only one)."""
         rows = self._rows_by_source[self.manifest.column("source")[row]]
+        rows = rows[rows != row]
         return int(rows[rng.integers(len(rows))]) if len(rows) else row
 
     def _draw(self, row: int, rng: np.random.Generator, cache: dict[tuple[int, int], np.ndarray]) -> dict | str:

@@ -105,7 +105,8 @@ def scan_instances(source: SourceSpec, annotations: Path, images: Path, options:
     for i in np.flatnonzero(~ok).tolist():  # one reject per left-out annotation, naming its sequence
         sequence = str(anns.ids[candidate[i]])
         if not cat_known[cat_inverse[i]]:
-            reason = f"category id {cat_ids[cat_inverse[i]]} is not in 'categories'"
+            cat_id = int(cat_ids[cat_inverse[i]])
+            reason = f"category id {cat_id} " + ("has no 'name'" if cat_id in coco.cats else "is not in 'categories'")
             rejects.append(Reject(sequence, str(annotations), None, reason))
         else:
             problem = found.problem[img_inverse[i]]

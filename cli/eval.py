@@ -1,0 +1,66 @@
+"""`uoht eval`: track a benchmark with a uoht checkpoint (OSTrack's test procedure, optionally MBPP), write results."""
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from uoht_data.errors import UohtError
+from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.mbpp import PAPER_CANDIDATES, MBPPConfig
+
+
+def eval_command(
+    checkpoint: Annotated[Path, typer.Argument(help="A uoht checkpoint (written by training / save_checkpoint).")],
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, or a benchmark JSON file (e.g. a synthetic "
+                                                "benchmark's benchmark.json).")],
+    root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
+    out: Annotated[Path, typer.Option(help="Results folder: <sequence>.txt per sequence and timing.json.")],
+    mbpp: Annotated[bool, typer.Option(help="Motion-based post-processing on the raw score map's candidates "
+                                            "(UOSTrack); off: OSTrack's plain windowed maximum.")] = False,
+    candidates: Annotated[int, typer.Option(min=1, help="MBPP's candidates per frame; the paper uses "
+                                                        f"{PAPER_CANDIDATES['uot100']} on UOT100 and "
+                                                        f"{PAPER_CANDIDATES['utb180']} on UTB180.")
+                          ] = MBPPConfig.candidates,
+    sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
+    skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or unreadable, "
+                                                    "instead of failing.")] = False,
+) -> None:
+    """Track each sequence of the benchmark under ROOT from its first ground-truth box; write results to OUT.
+
+    Runs on CUDA when available, else on the CPU. A missing or unfitting checkpoint, or a missing sequence, is one
+    error line naming it (exit 2).
+    """
+    # torch is imported here, not with the app, so that the other commands start fast.
+    from uoht_data.evaluation.track import evaluate_benchmark, resolve_device
+    from uoht_data.tracker.checkpoint import tracker_from_checkpoint
+
+    errors = Console(stderr=True, soft_wrap=True)  # one line per message, however long
+    names = None if sequences is None else [n.strip() for n in sequences.split(",") if n.strip()]
+    settings = MBPPConfig(candidates=candidates) if mbpp else None
+    device = resolve_device()
+    try:
+        model = tracker_from_checkpoint(checkpoint)
+        bench = load_benchmark(benchmark)
+        wanted = bench.names() if names is None else names
+        total = sum(bench.info(name).length for name in wanted)
+        with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeRemainingColumn(), console=errors, transient=True) as progress:
+            task = progress.add_task(f"tracking on {device}", total=total)
+            report = evaluate_benchmark(model, bench, root, out, mbpp=settings, names=wanted,
+                                        skip_missing=skip_missing, device=device,
+                                        on_frame=lambda: progress.advance(task))
+    except UohtError as exc:
+        errors.print(f"[red]error:[/] {exc}", highlight=False)
+        raise typer.Exit(2) from None
+    for name, reason in report.skipped.items():
+        errors.print(f"[yellow]skipped {name}:[/] {reason}", highlight=False)
+    timing = report.timing
+    fps = "n/a" if timing["fps"] is None else f"{timing['fps']:.1f}"
+    post = f", MBPP n={candidates} {timing['mbpp_ms_per_frame']:.3f} ms/frame" if mbpp else ""
+    Console(soft_wrap=True).print(
+        f"tracked {len(report.runs)} sequences, {timing['frames']} frames at {fps} fps on {device}{post} -> {out}",
+        highlight=False,
+    )

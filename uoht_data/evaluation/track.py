@@ -1,0 +1,231 @@
+"""Run a tracker over a benchmark with OSTrack's test-time procedure, optionally behind MBPP, and write its results.
+
+Per sequence: the template is cut from the first frame around the ground-truth box; each later frame is searched
+at 4x the previous box, the Hanning-windowed maximum of the score map (DBPP) is mapped back and clipped with a
+10-pixel margin (`uoht_data.tracker.inference.Tracker`). With MBPP, `MotionPostProcessor` chooses between that box
+and the candidates of the raw (un-windowed) map, and its choice becomes the tracker's state, i.e. the centre of the
+next search region, as the UOSTrack release sets `self.state` to it.
+
+Output: `<out>/<sequence>.txt` (x,y,w,h per line, comma-separated, line 1 = the ground-truth init box) and
+`<out>/timing.json` (frames per second overall and per sequence, MBPP's own milliseconds per frame).
+"""
+
+import json
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from uoht_data.errors import BenchmarkError
+from uoht_data.evaluation.benchmarks import Benchmark, BenchmarkSequence
+from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates
+from uoht_data.tracker.inference import Tracker, TrackingParams
+from uoht_data.tracker.model import OSTrack
+
+RESULT_PRECISION = 4  # decimals written per coordinate; sub-pixel detail is kept, the files stay small
+
+
+@dataclass(frozen=True)
+class SequenceRun:
+    """One tracked sequence: a box per frame (row 0 = the init box) and where the time went."""
+
+    name: str
+    boxes: np.ndarray  # (n, 4) x, y, w, h
+    seconds: float  # initialize + track over all frames (image reading excluded, as pytracking times it)
+    mbpp_seconds: float  # candidate extraction (maps to host included) + MBPP step, over frames 2..n
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    """What `evaluate_benchmark` did: the sequences written, those skipped (with why) and the timing it saved."""
+
+    out: Path
+    runs: tuple[SequenceRun, ...]
+    skipped: dict[str, str] = field(default_factory=dict)
+    timing: dict[str, object] = field(default_factory=dict)
+
+
+def resolve_device(device: str | None = None) -> str:
+    """`device` if given, else CUDA when available, else CPU."""
+    if device is not None:
+        return device
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
+def tracking_params(model: OSTrack) -> TrackingParams:
+    """OSTrack's test-time settings with the crop sizes the model was built for."""
+    return TrackingParams(template_size=model.cfg.template_size, search_size=model.cfg.search_size)
+
+
+def _to_numpy(value: object) -> np.ndarray:
+    """A map of `Tracker.track`'s raw outputs as a float32 host array."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().float().cpu().numpy()
+    return np.asarray(value, dtype=np.float32)
+
+
+def mbpp_box(
+    post: MotionPostProcessor,
+    dbpp_box: Sequence[float],
+    raw: Mapping[str, object],
+    candidates: int,
+    image_size: tuple[int, int],
+    search_size: int,
+) -> list[float]:
+    """MBPP's box for one frame from a tracker's raw maps (`Tracker.track`'s second output).
+
+    Candidates: the top `candidates` cells of the un-windowed `score_map`, decoded and mapped back around
+    `raw["prev_box"]` (the search centre) and clipped into `image_size` (width, height); top-1 is the DBPP box.
+    The caller makes the result the tracker's state, so the next search is centred on it.
+    """
+    boxes, scores = extract_candidates(
+        _to_numpy(raw["score_map"]),
+        _to_numpy(raw["size_map"]),
+        _to_numpy(raw["offset_map"]),
+        candidates,
+        prev_box=raw["prev_box"],
+        resize_factor=float(raw["resize_factor"]),
+        search_size=search_size,
+        image_size=image_size,
+        nms_iou=None,  # `step` runs the NMS itself
+    )
+    return [float(v) for v in post.step(np.asarray(dbpp_box, dtype=np.float64), boxes, scores)]
+
+
+def track_frame(
+    tracker: Tracker, image: np.ndarray, post: MotionPostProcessor | None, candidates: int
+) -> tuple[list[float], float]:
+    """Track one frame (after `initialize`): the reported box and the seconds MBPP took (0 without it).
+
+    With `post`, MBPP's box replaces the DBPP box as `tracker.state`: the next frame is searched around it.
+    """
+    box, raw = tracker.track(image)
+    if post is None:
+        return box, 0.0
+    start = time.perf_counter()
+    height, width = image.shape[:2]
+    box = mbpp_box(post, box, raw, candidates, (width, height), tracker.params.search_size)
+    tracker.state = box
+    return box, time.perf_counter() - start
+
+
+def read_frame(path: Path, sequence: str) -> np.ndarray:
+    """An RGB uint8 frame; BenchmarkError naming the sequence and file when it cannot be decoded."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise BenchmarkError(f"sequence {sequence}: cannot read frame image", path)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def track_sequence(
+    tracker: Tracker,
+    sequence: BenchmarkSequence,
+    mbpp: MBPPConfig | None = None,
+    on_frame: Callable[[], None] | None = None,
+) -> SequenceRun:
+    """Initialise on frame 1's ground truth and track the rest; `mbpp` switches MBPP on with its settings."""
+    init_box = [float(v) for v in sequence.ground_truth[0]]
+    if not (init_box[2] > 0 and init_box[3] > 0):
+        raise BenchmarkError(f"sequence {sequence.name}: the first ground-truth box {init_box} has no size")
+    post = None if mbpp is None else MotionPostProcessor(mbpp.iou_gate, mbpp.nms_iou)
+    candidates = MBPPConfig.candidates if mbpp is None else mbpp.candidates
+    boxes = np.empty((len(sequence.frames), 4))
+    boxes[0] = init_box
+    image = read_frame(sequence.frames[0], sequence.name)
+    start = time.perf_counter()
+    tracker.initialize(image, init_box)
+    if post is not None:
+        post.initialize(init_box)
+    seconds = time.perf_counter() - start
+    mbpp_seconds = 0.0
+    if on_frame is not None:
+        on_frame()
+    for index, path in enumerate(sequence.frames[1:], start=1):
+        image = read_frame(path, sequence.name)
+        start = time.perf_counter()
+        boxes[index], post_seconds = track_frame(tracker, image, post, candidates)
+        seconds += time.perf_counter() - start
+        mbpp_seconds += post_seconds
+        if on_frame is not None:
+            on_frame()
+    return SequenceRun(sequence.name, boxes, seconds, mbpp_seconds)
+
+
+def write_result(path: Path, boxes: np.ndarray) -> None:
+    """A result file: one comma-separated x,y,w,h line per frame."""
+    lines = (",".join(f"{v:.{RESULT_PRECISION}f}" for v in box) for box in boxes)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def _rates(frames: int, tracked: int, seconds: float, mbpp_seconds: float, mbpp: bool) -> dict[str, object]:
+    """Frames, seconds, frames per second and MBPP's ms per tracked frame (frames after the first; None without)."""
+    return {
+        "frames": frames,
+        "seconds": seconds,
+        "fps": frames / seconds if seconds > 0 else None,
+        "mbpp_ms_per_frame": 1000.0 * mbpp_seconds / max(tracked, 1) if mbpp else None,
+    }
+
+
+def timing_summary(runs: Sequence[SequenceRun], device: str, mbpp: MBPPConfig | None) -> dict[str, object]:
+    """timing.json's content: settings, overall rates (all frames over all seconds) and the rates per sequence."""
+    on = mbpp is not None
+    frames = sum(len(run.boxes) for run in runs)
+    overall = _rates(frames, frames - len(runs), sum(run.seconds for run in runs),
+                     sum(run.mbpp_seconds for run in runs), on)
+    return {
+        "device": device,
+        "mbpp": on,
+        "candidates": mbpp.candidates if on else None,
+        **overall,
+        "sequences": {
+            run.name: _rates(len(run.boxes), len(run.boxes) - 1, run.seconds, run.mbpp_seconds, on) for run in runs
+        },
+    }
+
+
+def evaluate_benchmark(
+    model: OSTrack,
+    benchmark: Benchmark,
+    root: str | Path,
+    out: str | Path,
+    *,
+    mbpp: MBPPConfig | None = None,
+    names: Sequence[str] | None = None,
+    skip_missing: bool = False,
+    device: str | None = None,
+    on_frame: Callable[[], None] | None = None,
+) -> EvalReport:
+    """Track every sequence (or `names`) of `benchmark` under `root`, writing results and timing.json to `out`.
+
+    A sequence missing from `root`, with frames and ground truth of different lengths or an unreadable frame
+    raises BenchmarkError naming it; with `skip_missing` it is left out (no result file) and listed in
+    `EvalReport.skipped`. `on_frame` is called after each frame (progress bars).
+    """
+    root, out = Path(root), Path(out)
+    wanted = benchmark.names() if names is None else list(names)
+    for name in wanted:
+        benchmark.info(name)  # an unknown name fails before any tracking
+    device = resolve_device(device)
+    tracker = Tracker(model, tracking_params(model), device=device)
+    out.mkdir(parents=True, exist_ok=True)
+    runs: list[SequenceRun] = []
+    skipped: dict[str, str] = {}
+    with torch.inference_mode():
+        for name in wanted:
+            try:
+                run = track_sequence(tracker, benchmark.load_sequence(root, name), mbpp, on_frame)
+            except BenchmarkError as exc:
+                if not skip_missing:
+                    raise
+                skipped[name] = str(exc)
+                continue
+            write_result(out / f"{name}.txt", run.boxes)
+            runs.append(run)
+    timing = timing_summary(runs, device, mbpp)
+    (out / "timing.json").write_text(json.dumps(timing, indent=1), encoding="utf-8")
+    return EvalReport(out, tuple(runs), skipped, timing)

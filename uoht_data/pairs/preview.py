@@ -1,0 +1,97 @@
+"""A contact sheet of training pairs (template | search, boxes drawn, augmentations written under each pair)."""
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from uoht_data.errors import ManifestError
+from uoht_data.manifest.load import Manifest
+from uoht_data.pairs.config import PairConfig
+from uoht_data.pairs.dataset import PairDataset
+
+_GAP = 8  # px between and around cells
+_TEXT_LINE = 16  # px per caption line
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+_FONT_SCALE = 0.42
+_SEARCH_COLOUR = (0, 255, 0)  # BGR
+_TEMPLATE_COLOUR = (0, 215, 255)
+
+
+def to_image(tensor: torch.Tensor, config: PairConfig) -> np.ndarray:
+    """(3, H, W) normalised RGB tensor -> (H, W, 3) BGR uint8 (undoes the ImageNet normalisation)."""
+    x = tensor.numpy().transpose(1, 2, 0) * np.asarray(config.std) + np.asarray(config.mean)
+    return np.ascontiguousarray((np.clip(x, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)[..., ::-1])
+
+
+def _draw_box(image: np.ndarray, box_normalised: torch.Tensor, colour: tuple[int, int, int]) -> None:
+    x, y, w, h = (float(v) * image.shape[1] for v in box_normalised)
+    cv2.rectangle(image, (round(x), round(y)), (round(x + w) - 1, round(y + h) - 1), colour, 1, cv2.LINE_AA)
+
+
+def _fit(text: str, width: int) -> str:
+    """`text`, cut with '...' to fit `width` px."""
+    while text and cv2.getTextSize(text, _FONT, _FONT_SCALE, 1)[0][0] > width:
+        text = text[:-4] + "..." if len(text) > 4 else ""
+    return text
+
+
+def contact_sheet(samples: list[dict[str, Any]], config: PairConfig, columns: int = 4) -> np.ndarray:
+    """BGR image: one cell per sample, template (box yellow) beside search (box green), two caption lines."""
+    t, s = config.template_size, config.search_size
+    cell_w, cell_h = t + _GAP + s, max(t, s) + 2 * _TEXT_LINE + 4
+    rows = max(1, -(-len(samples) // columns))
+    sheet = np.full((_GAP + rows * (cell_h + _GAP), _GAP + columns * (cell_w + _GAP), 3), 32, np.uint8)
+    for k, sample in enumerate(samples):
+        x0 = _GAP + (k % columns) * (cell_w + _GAP)
+        y0 = _GAP + (k // columns) * (cell_h + _GAP)
+        template = to_image(sample["template"], config)
+        search = to_image(sample["search"], config)
+        _draw_box(template, sample["template_box"], _TEMPLATE_COLOUR)
+        _draw_box(search, sample["search_box"], _SEARCH_COLOUR)
+        sheet[y0 : y0 + t, x0 : x0 + t] = template
+        sheet[y0 : y0 + s, x0 + t + _GAP : x0 + cell_w] = search
+        meta = sample["meta"]
+        frames = (f"frame {meta['template_frame']}" if meta["template_frame"] == meta["search_frame"]
+                  else f"frames {meta['template_frame']} -> {meta['search_frame']}")
+        lines = (f"{meta['source']}/{meta['sequence']} {frames} ({meta['pairing']})",
+                 ", ".join(meta["augmentations"]) or "no augmentation")
+        for i, line in enumerate(lines):
+            cv2.putText(sheet, _fit(line, cell_w), (x0, y0 + max(t, s) + (i + 1) * _TEXT_LINE), _FONT, _FONT_SCALE,
+                        (235, 235, 235), 1, cv2.LINE_AA)
+    return sheet
+
+
+def preview_rows(manifest: Manifest, n: int, source: str | None, rng: np.random.Generator) -> list[int]:
+    """`n` rows with a visible frame, round-robin over the sources (or from `source` only), random within each."""
+    sources = manifest.column("source")
+    usable = manifest.column("num_visible") > 0
+    if source is not None and source not in manifest.info["sources"]:
+        raise ManifestError(f"no source {source!r} in this manifest; it has: {', '.join(manifest.info['sources'])}",
+                            manifest.root)
+    names = [source] if source is not None else list(manifest.info["sources"])
+    pools = [rng.permutation(np.flatnonzero(usable & (sources == name))) for name in names]
+    pools = [pool for pool in pools if len(pool)]
+    if not pools:
+        raise ManifestError("no sequence with a visible frame to preview", manifest.root)
+    return [int(pools[k % len(pools)][(k // len(pools)) % len(pools[k % len(pools)])]) for k in range(n)]
+
+
+def preview_pairs(manifest: Manifest, out: str | Path, n: int = 32, source: str | None = None, seed: int = 0,
+                  config: PairConfig = PairConfig(), columns: int = 4) -> list[dict[str, Any]]:  # noqa: B008
+    """Draw `n` pairs (seeded) and write their contact sheet as a PNG at `out`; returns the samples' meta."""
+    rng = np.random.default_rng(seed)
+    dataset = PairDataset(manifest, config)
+    rows = preview_rows(manifest, n, source, rng)
+    samples = [dataset.sample(row, int(item_seed)) for row, item_seed in zip(rows, rng.integers(2**63, size=n),
+                                                                            strict=True)]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out), contact_sheet(samples, config, columns=min(columns, max(n, 1)))):
+        raise OSError(f"could not write {out}")
+    return [s["meta"] for s in samples]
+
+
+__all__ = ["contact_sheet", "preview_pairs", "preview_rows", "to_image"]

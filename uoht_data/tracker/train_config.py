@@ -1,0 +1,203 @@
+"""`TrainConfig`: what `uoht train` runs, its defaults cited from OSTrack, and its TOML form (read and written).
+
+The TOML shape (what `RUN/config.toml` holds, resolved, and what `uoht train CONFIG.toml` reads):
+
+    manifest = "runs/manifest"
+    [model]
+    size = "tiny"
+    [train]
+    epochs = 3
+    ...
+    [sampling]
+    weights = { lasot = 1.0, ruod = 2.0 }
+"""
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from uoht_data.errors import TrainError
+from uoht_data.tracker.model import TRACKER_SIZES
+from uoht_data.tracker.optim import OptimConfig, uostrack_finetune
+
+PRESETS = ("ostrack", "uostrack-finetune")
+GROUP_BY = ("source", "domain", "class")
+DEVICES = ("auto", "cpu", "cuda")
+# TOML table -> the TrainConfig fields it holds ("" is the top level).
+SECTIONS: dict[str, tuple[str, ...]] = {
+    "": ("manifest",),
+    "model": ("size", "init_checkpoint", "pretrained_backbone"),
+    "train": ("preset", "epochs", "samples_per_epoch", "batch_size", "num_workers", "lr", "seed", "ce_start_epoch",
+              "ce_warm_epochs", "device", "bf16"),
+    "sampling": ("weights", "group_by"),
+}
+# Fields that fix the model and the sample stream: a resumed run must keep them (epochs, lr, workers may change).
+RESUME_FIXED = ("manifest", "size", "preset", "samples_per_epoch", "batch_size", "seed", "weights", "group_by")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Defaults are OSTrack's experiments/ostrack/vitb_256_mae_ce_32x4_ep300.yaml.
+
+    `epochs` and `lr` left as None take the preset's values: "ostrack" (300 epochs, lr 4e-4) or
+    "uostrack-finetune" (the UOSTrack paper's fine-tune: 350 epochs, lr 4e-5, normally from `init_checkpoint`
+    = an OSTrack checkpoint). `batch_size` is per process (OSTrack's "32x4" is 32 per GPU on 4 GPUs), while
+    `samples_per_epoch` is the whole epoch over all processes.
+    """
+
+    manifest: str = ""  # required: a folder written by `uoht build-manifest`
+    size: str = "base"  # OSTrack MODEL.BACKBONE.TYPE vit_base_patch16_224_ce (our "base"); "tiny" for CPUs
+    init_checkpoint: str | None = None  # weights to start from (OSTrack_ep0300.pth.tar or a uoht checkpoint)
+    pretrained_backbone: str | None = None  # OSTrack MODEL.PRETRAIN_FILE mae_pretrain_vit_base.pth (a local file)
+    preset: str = "ostrack"  # OSTrack's schedule; "uostrack-finetune" is the paper's fine-tune recipe
+    epochs: int | None = None  # None: the preset's (OSTrack TRAIN.EPOCH 300; UOSTrack 350)
+    samples_per_epoch: int = 60000  # OSTrack DATA.TRAIN.SAMPLE_PER_EPOCH
+    batch_size: int = 32  # OSTrack TRAIN.BATCH_SIZE (per GPU)
+    num_workers: int = 10  # OSTrack TRAIN.NUM_WORKER
+    lr: float | None = None  # None: the preset's (OSTrack TRAIN.LR 4e-4; UOSTrack 4e-5)
+    seed: int = 0  # uoht's own: seeds the model init, the sampler stream and every sample
+    ce_start_epoch: int = 20  # OSTrack TRAIN.CE_START_EPOCH
+    ce_warm_epochs: int = 80  # OSTrack TRAIN.CE_WARM_EPOCH
+    device: str = "auto"  # uoht's own: CUDA when present, else CPU
+    bf16: bool = True  # uoht's own: bf16 autocast on CUDA (OSTrack TRAIN.AMP is off; bf16 needs no loss scaling)
+    weights: dict[str, float] | None = None  # None: the manifest spec's per-source weights (OSTrack DATASETS_RATIO)
+    group_by: str = "source"  # OSTrack's sampler draws a dataset first, then a sequence
+
+    def __post_init__(self) -> None:
+        if self.size not in TRACKER_SIZES:
+            raise ValueError(f"size = {self.size!r}; allowed: {', '.join(TRACKER_SIZES)}")
+        for name, allowed in (("preset", PRESETS), ("group_by", GROUP_BY), ("device", DEVICES)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: {', '.join(allowed)}")
+        for name, low in (("epochs", 1), ("samples_per_epoch", 1), ("batch_size", 1), ("num_workers", 0),
+                          ("seed", 0), ("ce_start_epoch", 0), ("ce_warm_epochs", 0)):
+            value = getattr(self, name)
+            if value is not None and value < low:
+                raise ValueError(f"{name} must be >= {low}, got {value}")
+        if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a positive number, got {self.lr}")
+        if self.samples_per_epoch < self.batch_size:
+            raise ValueError(f"samples_per_epoch ({self.samples_per_epoch}) is smaller than one batch "
+                             f"({self.batch_size}): an epoch would have no step")
+
+    def optim(self) -> OptimConfig:
+        """The optimiser and schedule: the preset's, with `epochs` and `lr` overridden where given."""
+        base = uostrack_finetune() if self.preset == "uostrack-finetune" else OptimConfig()
+        overrides = {k: v for k, v in (("epochs", self.epochs), ("lr", self.lr)) if v is not None}
+        return dataclasses.replace(base, **overrides)
+
+    def resolved(self) -> "TrainConfig":
+        """This config with `epochs` and `lr` filled in from the preset and paths made absolute."""
+        optim = self.optim()
+        paths = {name: str(Path(value).expanduser().resolve()) for name in ("manifest", "init_checkpoint",
+                 "pretrained_backbone") if (value := getattr(self, name))}
+        return dataclasses.replace(self, epochs=optim.epochs, lr=optim.lr, **paths)
+
+
+def _field_types() -> dict[str, object]:
+    return typing.get_type_hints(TrainConfig)
+
+
+def coerce_field(name: str, value: object, path: Path | None = None) -> object:
+    """Check one TOML value against `TrainConfig.<name>`'s type (ints are accepted for floats)."""
+    hint = _field_types()[name]
+    allowed = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
+    for kind in allowed:
+        if kind is type(None) and value is None:
+            return None
+        if kind is bool and isinstance(value, bool):
+            return value
+        if kind is int and isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+        if kind is str and isinstance(value, str):
+            return value
+        if typing.get_origin(kind) is dict and isinstance(value, Mapping):
+            if all(isinstance(v, int | float) and not isinstance(v, bool) for v in value.values()):
+                return {str(k): float(v) for k, v in value.items()}
+    wanted = " or ".join(getattr(k, "__name__", str(k)) for k in allowed if k is not type(None))
+    raise TrainError(f"key {_key_name(name)!r} must be {wanted}, got {value!r}", path)
+
+
+def _key_name(field: str) -> str:
+    section = next(s for s, names in SECTIONS.items() if field in names)
+    return f"{section}.{field}" if section else field
+
+
+def config_from_table(raw: Mapping[str, object], path: Path, **overrides: object) -> TrainConfig:
+    """Validate a parsed config TOML (see the module docstring), apply `overrides` (flags; None = not given).
+
+    A relative `manifest`, `init_checkpoint` or `pretrained_backbone` in the file resolves against the file's
+    folder, as spec paths do. Every problem is a `TrainError` naming the file and the key.
+    """
+    values: dict[str, object] = {}
+    for key, entry in raw.items():
+        if key in SECTIONS and key:
+            if not isinstance(entry, Mapping):
+                raise TrainError(f"[{key}] must be a table", path)
+            for sub, value in entry.items():
+                if sub not in SECTIONS[key]:
+                    raise TrainError(f"unknown key {sub!r} in [{key}]; allowed: {', '.join(SECTIONS[key])}", path)
+                values[sub] = coerce_field(sub, value, path)
+        elif key in SECTIONS[""]:
+            values[key] = coerce_field(key, entry, path)
+        else:
+            allowed = ", ".join([*SECTIONS[""], *(f"[{s}]" for s in SECTIONS if s)])
+            raise TrainError(f"unknown key {key!r} at the top level; allowed: {allowed}", path)
+    for name in ("manifest", "init_checkpoint", "pretrained_backbone"):
+        if isinstance(values.get(name), str) and values[name]:
+            values[name] = str((path.parent / Path(str(values[name])).expanduser()).resolve())
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    return make_config(values, path)
+
+
+def make_config(values: Mapping[str, object], path: Path | None = None) -> TrainConfig:
+    """`TrainConfig(**values)` with invalid values as a `TrainError` (one line, naming `path`)."""
+    unknown = sorted(set(values) - set(_field_types()))
+    if unknown:
+        raise TrainError(f"unknown config key(s): {', '.join(unknown)}", path)
+    try:
+        config = TrainConfig(**values)  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise TrainError(str(exc), path) from None
+    if not config.manifest:
+        raise TrainError("no manifest: set `manifest = \"PATH\"` in the config or pass --manifest", path)
+    return config
+
+
+def config_to_toml(config: TrainConfig) -> str:
+    """The config in the TOML shape `config_from_table` reads; None values are left out."""
+    lines: list[str] = []
+    for section, names in SECTIONS.items():
+        present = [(n, getattr(config, n)) for n in names if getattr(config, n) is not None]
+        if not present:
+            continue
+        if section:
+            lines.append(f"\n[{section}]")
+        lines.extend(f"{name} = {_toml_value(value)}" for name, value in present)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _toml_value(value: object) -> str:
+    """A TOML literal for the scalar kinds a config holds, and inline tables of numbers."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else f"{'-' if value < 0 else ''}inf")
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)  # JSON string escapes are valid TOML basic-string escapes
+    if isinstance(value, Mapping):
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    raise TypeError(f"no TOML form for {type(value).__name__}")
+
+
+__all__ = ["PRESETS", "RESUME_FIXED", "SECTIONS", "TrainConfig", "coerce_field", "config_from_table",
+           "config_to_toml", "make_config"]
