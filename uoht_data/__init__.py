@@ -47,6 +47,7 @@ _EXPORTS: dict[str, str] = {
     "load_benchmark": "uoht_data.evaluation.benchmarks",
     "score_results": "uoht_data.evaluation.score",
     "write_lookalike_benchmark": "uoht_data.evaluation.synthetic",
+    "evaluate_benchmark": "uoht_data.evaluation.track",
 }
 
 __all__ = ["__version__", *_EXPORTS]

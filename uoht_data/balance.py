@@ -7,16 +7,16 @@ large draw's empirical frequencies converge to them. Expected share of domain d 
 
 import math
 import re
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from uoht_data.domain import DOMAINS
-from uoht_data.errors import SamplingError
+from uoht_data.errors import SamplingError, SpecError
 from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.sampling import Eligibility, GroupBy, build_index, column_codes, group_codes, int_column
-from uoht_data.spec import load_spec
 
 TOP_CLASSES = 10  # classes listed per domain in the report
 _WEIGHT_TOKEN = re.compile(r"\s*([^=,\s][^=,]*?)\s*=\s*([^=,\s]+)\s*")  # NAME=NUMBER; class names may hold spaces
@@ -147,26 +147,49 @@ def recipe_for(manifest: Manifest, other: str, group_by: GroupBy = "source",
                top: int = TOP_CLASSES) -> Recipe:
     """The `--compare` recipe: another manifest folder, a spec TOML re-weighting this manifest, or `NAME=W,...`.
 
-    A spec gives every source of this manifest the spec's weight for that name (0 if the spec lacks it); the
-    spec's sources this manifest does not have cannot be re-weighted and are listed in the notes.
+    A spec gives every source of this manifest the spec's weight for that name (a source's name defaults to its
+    kind; 0 if the spec lacks it); the spec's sources this manifest does not have cannot be re-weighted and are
+    listed in the notes. Roots are not read, so recipes with unset ${VAR} paths compare fine.
     """
     path = Path(other)
     if path.is_dir():
         other_manifest = load_manifest(path)
         return Recipe(other_manifest.name, balance_report(other_manifest, None, group_by, eligibility, top))
     if path.suffix == ".toml" or path.is_file():
-        spec = load_spec(path, check_roots=False)
-        spec_weights = spec.weights
+        spec_name, spec_weights = spec_weights_of(path)
         weights = {name: spec_weights.get(name, 0.0) for name in manifest.weights}
         notes = []
         missing = [name for name in spec_weights if name not in manifest.weights]
         if missing:
-            notes.append(f"in spec {spec.name!r} but not in this manifest (not counted): {', '.join(missing)}")
+            notes.append(f"in spec {spec_name!r} but not in this manifest (not counted): {', '.join(missing)}")
         unnamed = [name for name in manifest.weights if name not in spec_weights]
         if unnamed:
-            notes.append(f"not in spec {spec.name!r} (weight 0): {', '.join(unnamed)}")
-        return Recipe(spec.name, balance_report(manifest, weights, group_by, eligibility, top), tuple(notes))
+            notes.append(f"not in spec {spec_name!r} (weight 0): {', '.join(unnamed)}")
+        return Recipe(spec_name, balance_report(manifest, weights, group_by, eligibility, top), tuple(notes))
     return Recipe(f"weights {other}", balance_report(manifest, parse_weights(other), group_by, eligibility, top))
+
+
+def spec_weights_of(path: Path) -> tuple[str, dict[str, float]]:
+    """A spec's name and per-source weights, without resolving roots (a recipe may name ${UOHT_DATA} paths)."""
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SpecError("spec file not found", path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"not valid TOML: {exc}", path) from None
+    sources = raw.get("sources")
+    if not isinstance(sources, list) or not all(isinstance(s, dict) for s in sources):
+        raise SpecError("needs [[sources]] tables", path)
+    weights: dict[str, float] = {}
+    for index, entry in enumerate(sources):
+        name = entry.get("name", entry.get("kind"))
+        weight = entry.get("weight", 1.0)
+        if not isinstance(name, str):
+            raise SpecError(f"sources[{index}] needs a 'name' or 'kind'", path)
+        if isinstance(weight, bool) or not isinstance(weight, int | float) or weight < 0:
+            raise SpecError(f"sources[{index}].weight must be a number >= 0, got {weight!r}", path)
+        weights[name] = float(weight)
+    return str(raw.get("name", path.stem)), weights
 
 
 def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:

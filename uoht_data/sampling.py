@@ -26,6 +26,7 @@ GroupBy = Literal["source", "domain", "class"]
 GROUP_COLUMNS: dict[str, str] = {"source": "source", "domain": "domain", "class": "class_name"}
 NO_CLASS = "(no class)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
 STATE_VERSION = 1
+DRAW_CHUNK = 1 << 18  # draws per vectorised chunk: 256k x 8 B temporaries fit in L2/L3
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # splitmix64 increment and mixing constants (Steele et al. 2014)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
 _MIX2 = np.uint64(0x94D049BB133111EB)
@@ -84,10 +85,18 @@ class SamplingIndex:
         return cdf
 
     def draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """`n` sequence rows: a group by probability, then a row uniformly among its members (exact, Lemire)."""
-        group = np.searchsorted(self.cdf, rng.random(n), side="right")
-        local = rng.integers(0, self.counts[group])
-        return self.members[self.offsets[group] + local]
+        """`n` sequence rows: a group by probability, then a row uniformly among its members (exact, Lemire).
+
+        Drawn in chunks so the temporaries stay bounded: memory is the returned stream plus O(chunk).
+        """
+        out = np.empty(n, dtype=np.int64)
+        cdf = self.cdf
+        for start in range(0, n, DRAW_CHUNK):
+            size = min(DRAW_CHUNK, n - start)
+            group = np.searchsorted(cdf, rng.random(size), side="right")
+            local = rng.integers(0, self.counts[group])
+            out[start:start + size] = self.members[self.offsets[group] + local]
+        return out
 
     def sequence_probabilities(self) -> np.ndarray:
         """Probability of each manifest row per draw: p_g / n_g for the members of group g, 0 elsewhere."""

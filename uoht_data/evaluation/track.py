@@ -132,7 +132,7 @@ def track_sequence(
     if not (init_box[2] > 0 and init_box[3] > 0):
         raise BenchmarkError(f"sequence {sequence.name}: the first ground-truth box {init_box} has no size")
     post = None if mbpp is None else MotionPostProcessor(mbpp.iou_gate, mbpp.nms_iou)
-    candidates = MBPPConfig.candidates if mbpp is None else mbpp.candidates
+    candidates = 0 if mbpp is None else mbpp.candidates
     boxes = np.empty((len(sequence.frames), 4))
     boxes[0] = init_box
     image = read_frame(sequence.frames[0], sequence.name)

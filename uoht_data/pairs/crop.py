@@ -100,6 +100,10 @@ def padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -
     source_offset = -inverse @ offset
     centres = np.arange(out_size, dtype=np.float64) + 0.5
     height, width = image_hw
+    if inverse[0, 1] == 0 and inverse[1, 0] == 0:  # no rotation: outside columns | outside rows
+        xs = inverse[0, 0] * centres + source_offset[0]
+        ys = inverse[1, 1] * centres + source_offset[1]
+        return np.logical_or.outer((ys < 0) | (ys >= height), (xs < 0) | (xs >= width))
     mask = np.zeros((out_size, out_size), dtype=bool)
     for axis, limit in ((0, width), (1, height)):
         coord = inverse[axis, 0] * centres[None, :] + inverse[axis, 1] * centres[:, None] + source_offset[axis]

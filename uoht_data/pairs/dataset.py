@@ -210,14 +210,13 @@ class PairDataset(Dataset):
         return crop, padding_mask(matrix, image.shape[:2], window.out_size)
 
     def _to_tensor(self, crop: np.ndarray, brightness: float) -> torch.Tensor:
-        """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std."""
-        x = crop.astype(np.float32)
-        if brightness != 1.0:
-            x *= brightness
-            np.minimum(x, 255.0, out=x)
-        x -= self._mean255
-        x *= self._inv_std255
-        return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
+        """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std.
+
+        All three steps are one 256-entry lookup table per channel (`cv2.LUT`), a single pass over the crop.
+        """
+        levels = np.minimum(np.arange(256, dtype=np.float32) * np.float32(brightness), 255.0)
+        lut = ((levels[:, None] - self._mean255) * self._inv_std255).reshape(256, 1, 3)
+        return torch.from_numpy(np.ascontiguousarray(cv2.LUT(crop, lut).transpose(2, 0, 1)))
 
 
 def causal_frames(shown: np.ndarray, num_frames: int, max_gap: int, gap_increase: int,

@@ -191,7 +191,9 @@ def _toml_value(value: object) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, float):
-        return repr(value) if math.isfinite(value) else ("nan" if math.isnan(value) else f"{'-' if value < 0 else ''}inf")
+        if math.isnan(value):
+            return "nan"
+        return repr(value) if math.isfinite(value) else ("-inf" if value < 0 else "inf")
     if isinstance(value, str):
         return json.dumps(value, ensure_ascii=False)  # JSON string escapes are valid TOML basic-string escapes
     if isinstance(value, Mapping):

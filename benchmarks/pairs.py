@@ -1,0 +1,221 @@
+"""Pair synthesis throughput on one CPU core: `PairDataset` against a decode-only floor and an OSTrack-style pipeline.
+
+Run: `python benchmarks/pairs.py [--pairs 120] [--repeats 3]` (the script pins itself to one core and sets torch and
+OpenCV to one thread). It writes its own data to a temporary folder: a LaSOT-layout video source of 1280x720
+frames (OSTrack pairing), a COCO-layout set (OSTrack pairing: the image repeated) and a RUOD-layout set (UOHT
+pairing) of 640x480 images, all JPEG quality 90, textured like photographs (smooth structure plus sensor noise),
+targets with sqrt(w h) log-uniform in 40..240 px. Every method makes the same pairs (same rows, frames, boxes):
+- floor: `cv2.imread` of just the frames a pair needs (two for a video pair, one for a detection image);
+- OSTrack-style: OSTrack's data path re-implemented from its description: each frame decoded separately (a COCO
+  image twice) and converted BGR->RGB, joint grayscale (p 0.05) and horizontal flip (p 0.5) of the full-resolution
+  frames, jittered crop by slicing + border padding + resize with its padding mask, then per crop: tensor
+  conversion with brightness jitter, a flip with p 0.5 and ImageNet normalisation;
+- uoht: `PairDataset.sample` (template, search, boxes, masks, heat map, augmentations).
+Goal: uoht within 1.5x of the floor (pairs/s >= floor / 1.5).
+"""
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+
+import argparse  # noqa: E402
+import math  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from uoht_data.layouts import write_coco_dataset, write_lasot_sequence  # noqa: E402
+from uoht_data.manifest.build import build_manifest  # noqa: E402
+from uoht_data.manifest.load import Manifest, load_manifest  # noqa: E402
+from uoht_data.pairs.config import PairConfig  # noqa: E402
+from uoht_data.pairs.dataset import PairDataset  # noqa: E402
+from uoht_data.spec import parse_spec  # noqa: E402
+
+VIDEO_SHAPE = (720, 1280)
+IMAGE_SHAPE = (480, 640)
+FRAMES = 40  # per video sequence
+SEQUENCES = 3
+IMAGES = 60  # per detection source
+
+
+@dataclass(frozen=True)
+class Pair:
+    """One pair all methods make: its kind, frame paths and boxes (x, y, w, h) in the template and search frame."""
+
+    kind: str
+    template_path: str
+    search_path: str
+    template_box: np.ndarray
+    search_box: np.ndarray
+    row: int
+    seed: int
+
+
+def _photo(rng: np.random.Generator, shape: tuple[int, int], box: np.ndarray) -> np.ndarray:
+    """A textured BGR frame: smooth colour structure, a brighter target, and sensor noise (std 4)."""
+    height, width = shape
+    coarse = rng.uniform(30, 200, (height // 40 + 2, width // 40 + 2, 3)).astype(np.float32)
+    image = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+    x, y, w, h = (int(v) for v in box)
+    image[max(y, 0) : y + h, max(x, 0) : x + w] += 50
+    image += rng.normal(0, 4, image.shape).astype(np.float32)
+    return np.clip(image, 0, 255).astype(np.uint8)
+
+
+def _target_box(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
+    side = math.exp(rng.uniform(math.log(40), math.log(240)))
+    aspect = math.exp(rng.uniform(-0.5, 0.5))
+    w, h = min(side * aspect, shape[1] - 2), min(side / aspect, shape[0] - 2)
+    return np.array([rng.uniform(0, shape[1] - w), rng.uniform(0, shape[0] - h), w, h])
+
+
+def write_data(root: Path, seed: int = 0) -> Manifest:
+    """The three sources and their manifest under `root`."""
+    rng = np.random.default_rng(seed)
+    for k in range(SEQUENCES):
+        start = _target_box(rng, VIDEO_SHAPE)
+        drift = rng.normal(0, 3, (FRAMES, 2)).cumsum(axis=0)
+        boxes = np.array([[np.clip(start[0] + dx, 0, VIDEO_SHAPE[1] - start[2]),
+                           np.clip(start[1] + dy, 0, VIDEO_SHAPE[0] - start[3]), start[2], start[3]]
+                          for dx, dy in drift]).round()
+        write_lasot_sequence(root / "lasot", f"car-{k + 1}", boxes,
+                             images=[_photo(rng, VIDEO_SHAPE, b) for b in boxes])
+    for kind, annotations, folder in (("coco", "annotations/instances_train2017.json", "train2017"),
+                                      ("ruod", "RUOD_ANN/instances_train.json", "RUOD_pic/train")):
+        boxes = [_target_box(rng, IMAGE_SHAPE).round() for _ in range(IMAGES)]
+        images = {f"{i:06d}.jpg": _photo(rng, IMAGE_SHAPE, b) for i, b in enumerate(boxes)}
+        anns = [{"file_name": f"{i:06d}.jpg", "bbox": b.tolist(), "category_id": 1} for i, b in enumerate(boxes)]
+        write_coco_dataset(root / kind, annotations, folder, images, anns, [{"id": 1, "name": "fish"}],
+                           extra={"type": "instances"} if kind == "ruod" else None)
+    sources = [{"kind": "lasot", "name": "video", "root": str(root / "lasot"), "split": "all"},
+               {"kind": "coco", "name": "coco", "root": str(root / "coco")},
+               {"kind": "ruod", "name": "ruod", "root": str(root / "ruod")}]
+    build_manifest(parse_spec({"name": "bench", "seed": 0, "sources": sources}, root / "spec.toml"), root / "m")
+    return load_manifest(root / "m")
+
+
+def plan_pairs(manifest: Manifest, dataset: PairDataset, per_kind: int, seed: int = 0) -> dict[str, list[Pair]]:
+    """`per_kind` pairs per source, with the frames `PairDataset` chooses for them (so every method does the same)."""
+    rng = np.random.default_rng(seed)
+    sources = manifest.column("source")
+    plans: dict[str, list[Pair]] = {}
+    for kind in ("video", "coco", "ruod"):
+        rows = np.flatnonzero(sources == kind)
+        plans[kind] = []
+        for row in rng.choice(rows, per_kind):
+            item_seed = int(rng.integers(2**63))
+            meta = dataset.sample(int(row), item_seed)["meta"]
+            t, s = meta["template_frame"], meta["search_frame"]
+            boxes = manifest.boxes(int(row))
+            plans[kind].append(Pair(kind, str(manifest.frame_path(int(row), t)), str(manifest.frame_path(int(row), s)),
+                                    boxes[t].astype(np.float64), boxes[s].astype(np.float64), int(row), item_seed))
+    return plans
+
+
+def floor_pair(pair: Pair, rng: np.random.Generator) -> None:
+    """Decode only: the frames a pair needs, each once."""
+    cv2.imread(pair.template_path)
+    if pair.kind == "video":
+        cv2.imread(pair.search_path)
+
+
+MEAN = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+STD = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+
+
+def _ostrack_crop(image: np.ndarray, box: np.ndarray, factor: float, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Square crop by slicing, zero border padding, resize; padding mask resized alongside (OSTrack-style)."""
+    x, y, w, h = box
+    side = math.ceil(math.sqrt(w * h) * factor)
+    x1 = round(x + 0.5 * w - 0.5 * side)
+    y1 = round(y + 0.5 * h - 0.5 * side)
+    x2, y2 = x1 + side, y1 + side
+    pad_l, pad_t = max(0, -x1), max(0, -y1)
+    pad_r, pad_b = max(x2 - image.shape[1], 0), max(y2 - image.shape[0], 0)
+    crop = image[y1 + pad_t : y2 - pad_b, x1 + pad_l : x2 - pad_r]
+    crop = cv2.copyMakeBorder(crop, pad_t, pad_b, pad_l, pad_r, cv2.BORDER_CONSTANT)
+    mask = np.ones(crop.shape[:2], np.float32)
+    mask[pad_t : mask.shape[0] - pad_b, pad_l : mask.shape[1] - pad_r] = 0
+    return cv2.resize(crop, (size, size)), cv2.resize(mask, (size, size)).astype(bool)
+
+
+def _ostrack_tensor(crop: np.ndarray, rng: np.random.Generator) -> torch.Tensor:
+    brightness = rng.uniform(0.8, 1.2)
+    tensor = torch.from_numpy(crop).permute(2, 0, 1).float().mul(brightness / 255.0).clamp(0.0, 1.0)
+    if rng.random() < 0.5:
+        tensor = tensor.flip(2)
+    return (tensor - MEAN) / STD
+
+
+def ostrack_pair(pair: Pair, rng: np.random.Generator, config: PairConfig = PairConfig()) -> None:  # noqa: B008
+    """OSTrack's data path: full-frame decode (each frame, a COCO image twice), full-frame grayscale and flip."""
+    frames = [cv2.cvtColor(cv2.imread(path), cv2.COLOR_BGR2RGB) for path in (pair.template_path, pair.search_path)]
+    boxes = [pair.template_box.copy(), pair.search_box.copy()]
+    if rng.random() < 0.05:
+        frames = [np.repeat(cv2.cvtColor(f, cv2.COLOR_RGB2GRAY)[..., None], 3, axis=2) for f in frames]
+    if rng.random() < 0.5:
+        frames = [np.fliplr(f).copy() for f in frames]
+        for f, b in zip(frames, boxes, strict=True):
+            b[0] = f.shape[1] - b[0] - b[2]
+    template, _ = _ostrack_crop(frames[0], boxes[0], config.template_factor, config.template_size)
+    w, h = boxes[1][2:] * np.exp(rng.standard_normal(2) * config.search_scale_jitter)
+    centre = boxes[1][:2] + 0.5 * boxes[1][2:] + (rng.random(2) - 0.5) * config.search_center_jitter * math.sqrt(w * h)
+    jittered = np.array([centre[0] - 0.5 * w, centre[1] - 0.5 * h, w, h])
+    search, _ = _ostrack_crop(frames[1], jittered, config.search_factor, config.search_size)
+    _ostrack_tensor(template, rng)
+    _ostrack_tensor(search, rng)
+
+
+def uoht_runner(dataset: PairDataset) -> Callable[[Pair, np.random.Generator], None]:
+    def run(pair: Pair, rng: np.random.Generator) -> None:
+        dataset.sample(pair.row, pair.seed)
+
+    return run
+
+
+def rate(method: Callable[[Pair, np.random.Generator], None], pairs: list[Pair], repeats: int) -> float:
+    """Pairs per second, best of `repeats` passes (all data already in the page cache)."""
+    best = math.inf
+    for r in range(repeats):
+        rng = np.random.default_rng(r)
+        start = time.perf_counter()
+        for pair in pairs:
+            method(pair, rng)
+        best = min(best, time.perf_counter() - start)
+    return len(pairs) / best
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--pairs", type=int, default=120, help="pairs per kind")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    with tempfile.TemporaryDirectory(prefix="uoht-bench-pairs-") as tmp:
+        manifest = write_data(Path(tmp))
+        dataset = PairDataset(manifest)
+        plans = plan_pairs(manifest, dataset, args.pairs)
+        methods = {"floor": floor_pair, "ostrack": ostrack_pair, "uoht": uoht_runner(dataset)}
+        print(f"pairs/s on one core ({args.pairs} pairs per kind, best of {args.repeats}; video 1280x720, "
+              f"images 640x480, JPEG q90)")
+        print(f"{'kind':<10}{'floor':>10}{'ostrack':>10}{'uoht':>10}{'uoht/floor':>12}{'uoht/ostrack':>14}")
+        for kind, pairs in (*plans.items(), ("mix", [p for ps in plans.values() for p in ps])):
+            rates = {name: rate(method, pairs, args.repeats) for name, method in methods.items()}
+            print(f"{kind:<10}{rates['floor']:>10.1f}{rates['ostrack']:>10.1f}{rates['uoht']:>10.1f}"
+                  f"{rates['uoht'] / rates['floor']:>12.2f}{rates['uoht'] / rates['ostrack']:>14.2f}")
+        goal = "met" if rates["uoht"] >= rates["floor"] / 1.5 else "NOT met"  # the last row: the mix
+        print(f"goal (mix: uoht >= floor / 1.5): {goal}; redraws: {dict(dataset.stats) or 'none'}")
+
+
+if __name__ == "__main__":
+    main()
