@@ -136,9 +136,8 @@ def memory(sampler: HybridSampler) -> tuple[float, float, float]:
     index = sampler.index
     index_bytes = sum(a.nbytes for a in (index.weights, index.probabilities, index.counts, index.offsets,
                                          index.members, index.eligible))
-    sampler._cache = None  # measure a cold draw
     tracemalloc.start()
-    stream = sampler.global_stream(7)
+    stream = sampler.global_stream(999)  # an epoch not drawn before: a cold draw
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return index_bytes / index.num_rows, peak / sampler.num_samples, stream.nbytes / sampler.num_samples

@@ -6,6 +6,7 @@ from uoht_cli import build, stats
 from uoht_cli import eval as eval_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
+from uoht_cli import train as train_cli
 
 app = typer.Typer(
     name="uoht",
@@ -20,6 +21,7 @@ app.command("build-manifest")(build.build_manifest_command)
 app.command("eval")(eval_cli.eval_command)
 app.command("score")(score_cli.score_command)
 app.command("stats")(stats.stats_command)
+app.command("train")(train_cli.train_command)
 app.command("preview-pairs")(preview_cli.preview_pairs_command)
 
 

@@ -186,6 +186,20 @@ def test_ostrack_video_boxes_follow_joint_and_per_crop_flips(tmp_path):
             assert _left_brighter(intensity, box) != mirrored
 
 
+def test_uoht_pairing_on_a_video_source_pairs_one_frame_with_itself(tmp_path):
+    boxes = np.array([[40 + 4 * i, 60 + i, 50, 36] for i in range(24)])
+    source = {**_lasot(tmp_path / "lasot", boxes), "pairing": "uoht", "domain": "underwater"}
+    m = _build(tmp_path, [source])
+    assert m.pairing == {"lasot": "uoht"} and m.column("domain")[0] == "underwater"
+    ds = PairDataset(m, PairConfig(uoht_hflip=1.0))
+    for seed in range(5):
+        s = ds.sample(0, seed)
+        assert s["meta"]["template_frame"] == s["meta"]["search_frame"] and "hflip" in s["meta"]["augmentations"]
+        _assert_box_on_target(s["search_box"], _rgb255(s["search"]))
+    ostrack = PairDataset(m, pairing={"lasot": "ostrack"}).sample(0, 0)["meta"]  # per-source override
+    assert ostrack["search_frame"] > ostrack["template_frame"] and ostrack["pairing"] == "ostrack"
+
+
 def test_reduced_decode_keeps_box_and_pixels(tmp_path):
     """A 1280x720 frame with a 160x120 target: crops are downscaled > 2x, so JPEGs are decoded reduced."""
     target = (700.0, 300.0, 160.0, 120.0)

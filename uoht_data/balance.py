@@ -213,13 +213,14 @@ def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:
             label = f"{t:.1f}%" + (f" ({u:.1f}% uw)" if u > 0 else "")
             ax.text(t, row, " " + label, va="center", fontsize=8)
         ax.set_yticks(y, names)
-        ax.invert_yaxis()
         ax.set_xlim(0, widest * 1.6)  # room for the labels right of the bars
         ax.set_xlabel("share of an epoch's samples (%)")
         ratio = recipe.report["summary"]["open_air_per_underwater"]
         ratio_text = "no underwater" if ratio is None else f"open-air : underwater = {ratio:.1f} : 1"
         ax.set_title(f"{recipe.label}\n{ratio_text}", fontsize=10)
-        ax.legend(loc="lower right", fontsize=8)
+    axes[0].invert_yaxis()  # first source on top; the axes share y, so invert once
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8)
     fig.savefig(path, dpi=120)
     return path
 

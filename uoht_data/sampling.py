@@ -20,6 +20,7 @@ import pyarrow.compute as pc
 
 from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError
+from uoht_data.manifest._arrow import to_numpy
 from uoht_data.manifest.load import Manifest
 
 GroupBy = Literal["source", "domain", "class"]
@@ -197,20 +198,10 @@ def int_column(manifest: Manifest, column: str) -> np.ndarray:
 
 
 def _int_array(array: pa.Array, fill: int) -> np.ndarray:
-    """Integer arrow array -> int64 numpy read from its buffers, nulls as `fill`.
-
-    pyarrow's `to_numpy` initialises its pandas bridge, importing pandas (~0.2 s) when it is installed; reading
-    the buffers keeps loading a manifest and building a sampler index free of it.
-    """
-    if len(array) == 0:
-        return np.zeros(0, dtype=np.int64)
-    dtype = np.dtype(str(array.type))
-    data = np.frombuffer(array.buffers()[1], dtype=dtype, count=len(array), offset=array.offset * dtype.itemsize)
-    if not array.null_count:
-        return data.astype(np.int64)
-    bits = np.frombuffer(array.buffers()[0], dtype=np.uint8)
-    valid = np.unpackbits(bits, count=array.offset + len(array), bitorder="little")[array.offset:].astype(bool)
-    return np.where(valid, data, fill).astype(np.int64)
+    """Integer arrow array -> int64 numpy, nulls as `fill` (read from the buffers: no pandas import)."""
+    values = to_numpy(array)
+    return np.where(np.isnan(values), fill, values).astype(np.int64) if values.dtype.kind == "f" else \
+        values.astype(np.int64)
 
 
 def _resolve_weights(defaults: dict[str, float], overrides: Mapping[str, float], known: tuple[str, ...],

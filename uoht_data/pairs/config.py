@@ -18,11 +18,12 @@ class PairConfig:
     Choices the paper leaves open, made here:
     - `rotate_degrees` = (0, 10) reads "an angle between 0 and 10 degrees" literally, one-sided: the search crop
       turns counter-clockwise (as displayed) by U(0, 10) degrees. Use (-10, 10) for a symmetric reading.
-    - Noise and blur strengths are albumentations 1.x's defaults, the library the UOSTrack code base used:
+    - Noise and blur strengths are albumentations 1.x's defaults (the paper names neither):
       GaussNoise(var_limit=(10, 50)) on 0..255 pixels is a std of sqrt(10)..sqrt(50) grey levels, i.e.
       2.x `std_range` = (sqrt(10)/255, sqrt(50)/255) (2.x draws the std uniformly, 1.x the variance);
       GaussianBlur(blur_limit=(3, 7), sigma_limit=0) let OpenCV derive sigma from the kernel size,
-      0.3 * ((k - 1) / 2 - 1) + 0.8 = 0.8 (k = 3) .. 1.4 (k = 7); 2.x needs a sigma range, so that one is used.
+      0.3 * ((k - 1) / 2 - 1) + 0.8 = 0.8 (k = 3) .. 1.4 (k = 7); 2.0.8 needs a sigma range
+      (its sigma_limit=0 gives a NaN kernel), so that one is used.
     - `rotated_box` = "ellipse": the rotated box is the bounding box of the rotated inscribed ellipse, which
       follows a rounded target (fish, divers) without the corners' box inflation; "corners" is the alternative.
     - Rotation and flip turn the crop window inside the source image (one warp), so a rotated crop's corners

@@ -59,7 +59,8 @@ class PairDataset(Dataset):
 
     `__getitem__` takes a `SampleItem` (its seed is used, so the same sampler seed and epoch give the same batches
     for any num_workers) or a plain row index, then seeded from (dataset `seed`, row): the same row gives the
-    same sample every time, so prefer `SampleItem`s. `stats` counts redraws by reason in this process only; each
+    same sample every time, so prefer `SampleItem`s. `stats` counts redraws by reason (and, not a redraw,
+    "single_visible_frame": a video row paired its one visible frame with itself) in this process only; each
     DataLoader worker has its own copy, so aggregate `meta["redraws"]` of the batches for a whole run.
     """
 

@@ -331,6 +331,7 @@ class _Run:
         self.config, self.out, self.ctx = config, out, ctx
         self.optim_cfg = config.optim()
         manifest = load_manifest(config.manifest)
+        self.source_names = list(manifest.info["sources"])
         _seed_everything(config.seed + ctx.rank)
         self.bare = self._build_model(saved)
         self.optimizer = build_optimizer(self.bare, self.optim_cfg)
@@ -417,13 +418,17 @@ class _Run:
         self.optimizer.step()
         self.batches_done += 1
         self.step += 1
-        # The losses and the stop flag travel in one collective: ranks log the same numbers and stop together.
-        flag = torch.tensor([float(stop_requested)], device=device)
-        shared = torch.cat([torch.stack([losses[k].detach().float() for k in LOSS_KEYS]), flag])
+        # Losses, samples per source and the stop flag travel in one collective: every rank logs the same numbers
+        # and stops at the same step.
+        drawn = [m["source"] for m in batch["meta"]]
+        counts = [float(drawn.count(name)) for name in self.source_names]
+        tail = torch.tensor([*counts, float(stop_requested)], device=device)
+        shared = torch.cat([torch.stack([losses[k].detach().float() for k in LOSS_KEYS]), tail])
         if self.ctx.world_size > 1:
             dist.all_reduce(shared)
         values = shared.tolist()
-        record = {key: v / self.ctx.world_size for key, v in zip(LOSS_KEYS, values[:-1], strict=True)}
+        record: dict[str, Any] = {key: v / self.ctx.world_size for key, v in zip(LOSS_KEYS, values, strict=False)}
+        record["sources"] = {name: int(n) for name, n in zip(self.source_names, values[len(LOSS_KEYS):-1], strict=True)}
         if not math.isfinite(record["loss"]):
             raise TrainError(f"loss is not finite at epoch {self.epoch} step {self.step}: {record}; last.pt holds "
                              "the last finite state", self.out)
@@ -477,7 +482,8 @@ class _Run:
             if not bar.tasks:
                 bar.start()
                 bar.add_task("train", total=self.steps_per_epoch, epoch=self.epoch, loss=float("nan"), lr=0.0, sps=0.0)
-            bar.reset(bar.task_ids[0], total=self.steps_per_epoch, completed=self.batches_done, epoch=self.epoch)
+            bar.reset(bar.task_ids[0], total=self.steps_per_epoch, completed=self.batches_done)
+            bar.update(bar.task_ids[0], epoch=self.epoch)
         stop_agreed = False
         last = time.perf_counter()
         for batch in _batches(self.loader, stop):

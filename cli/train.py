@@ -1,0 +1,87 @@
+"""`uoht train`: a config TOML (every key also a flag) -> a training run folder, resumable with --resume."""
+
+import os
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+
+from uoht_data.balance import parse_weights
+from uoht_data.errors import TrainError, UohtError
+from uoht_data.tracker.train_config import PRESETS, TrainConfig, config_from_table
+
+
+def _read_config(path: Path, overrides: dict[str, object]) -> TrainConfig:
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise TrainError("config file not found", path) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise TrainError(f"not valid TOML: {exc}", path) from None
+    return config_from_table(raw, path.resolve(), **overrides)
+
+
+def train_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Run folder: metrics.jsonl, checkpoints/, last.pt, "
+                                      "config.toml, loss.png.")],
+    config: Annotated[Path | None, typer.Argument(help="Config TOML (`manifest`, \\[model], \\[train], \\[sampling]); "
+                                                  "default with --resume: OUT/config.toml.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in OUT from OUT/last.pt.")] = False,
+    init_checkpoint: Annotated[Path | None, typer.Option(help="Start from these weights (OSTrack_ep0300.pth.tar "
+                                                         "or a uoht checkpoint).")] = None,
+    pretrained_backbone: Annotated[Path | None, typer.Option(help="MAE ViT weights for the backbone "
+                                                             "(mae_pretrain_vit_base.pth).")] = None,
+    manifest: Annotated[Path | None, typer.Option(help="Manifest folder (uoht build-manifest).")] = None,
+    size: Annotated[str | None, typer.Option(help="Tracker size: tiny | base.")] = None,
+    preset: Annotated[str | None, typer.Option(help=f"Schedule preset: {' | '.join(PRESETS)}.")] = None,
+    epochs: Annotated[int | None, typer.Option(help="Epochs (default: the preset's).")] = None,
+    samples_per_epoch: Annotated[int | None, typer.Option(help="Samples per epoch, all ranks together.")] = None,
+    batch_size: Annotated[int | None, typer.Option(help="Batch size per process.")] = None,
+    num_workers: Annotated[int | None, typer.Option(help="DataLoader workers per process.")] = None,
+    lr: Annotated[float | None, typer.Option(help="Head learning rate (default: the preset's).")] = None,
+    seed: Annotated[int | None, typer.Option(help="Seed of the model init, the sample stream and the samples.")] = None,
+    weights: Annotated[str | None, typer.Option(help="Sampling weights by name, e.g. lasot=1,ruod=2.")] = None,
+    group_by: Annotated[str | None, typer.Option(help="Draw a source, a domain or a class first.")] = None,
+    ce_start_epoch: Annotated[int | None, typer.Option(help="First epoch of candidate elimination.")] = None,
+    ce_warm_epochs: Annotated[int | None, typer.Option(help="Epochs over which the CE keep rate falls.")] = None,
+    device: Annotated[str | None, typer.Option(help="auto | cpu | cuda.")] = None,
+    bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast on CUDA.")] = None,
+    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
+) -> None:
+    """Train the bundled OSTrack on a manifest's hybrid stream; flags override the config's keys.
+
+    Several GPUs: `torchrun --nproc_per_node N $(which uoht) train CONFIG --out RUN`. Ctrl-C (or SIGTERM)
+    writes OUT/last.pt mid-epoch and exits 130; `--resume` continues exactly there. Config, run-folder and
+    data errors are one line and exit 2.
+    """
+    console = Console(stderr=True)
+    main = os.environ.get("RANK", "0") == "0"
+    try:
+        overrides: dict[str, object] = {
+            "manifest": manifest, "size": size, "preset": preset, "epochs": epochs,
+            "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
+            "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
+            "device": device, "bf16": bf16, "init_checkpoint": init_checkpoint,
+            "pretrained_backbone": pretrained_backbone,
+            "weights": None if weights is None else parse_weights(weights),
+        }
+        overrides = {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in overrides.items()}
+        if config is None and not resume:
+            raise TrainError("give a config TOML (or --resume to reuse OUT/config.toml)")
+        parsed = _read_config(config if config is not None else out / "config.toml", overrides)
+        from uoht_data.tracker.train import train  # torch is imported only when a run starts
+
+        result = train(parsed, out, resume=resume, progress=progress)
+    except UohtError as exc:
+        console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        raise typer.Exit(2) from None
+    if not main:
+        return
+    if result.interrupted:
+        console.print(f"interrupted at epoch {result.epoch + 1}, step {result.step}: state saved to "
+                      f"{result.out / 'last.pt'}; continue with --resume", highlight=False, soft_wrap=True)
+        raise typer.Exit(130)
+    console.print(f"trained {result.epoch} epochs ({result.step} steps): {result.out / 'last.pt'}, "
+                  f"{result.out / 'metrics.jsonl'}, {result.out / 'loss.png'}", highlight=False, soft_wrap=True)
