@@ -74,16 +74,14 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
                                                                       counts)),
                                                    pa.array([s.sequence for s in sequences], pa.string())),
         "frame": pa.array(_local_frame_index(counts), pa.int32()),
-        "x": pa.array(boxes[:, 0], pa.float32()),
-        "y": pa.array(boxes[:, 1], pa.float32()),
-        "w": pa.array(boxes[:, 2], pa.float32()),
-        "h": pa.array(boxes[:, 3], pa.float32()),
+        # One transpose: pyarrow converts a strided numpy column ~30x slower than a contiguous one.
+        **dict(zip("xywh", (pa.array(c) for c in np.ascontiguousarray(boxes.T, dtype=np.float32)), strict=True)),
         "visible": pa.array(np.concatenate([s.visible for s in sequences]) if sequences else [], pa.bool_()),
     }
     for name, dtype in FLAG_COLUMNS.items():
         if any(name in s.flags for s in sequences):
             parts = [s.flags[name] if name in s.flags else np.zeros(len(s.boxes)) for s in sequences]
-            frames[name] = pa.array(np.concatenate(parts).astype(dtype.to_pandas_dtype()), dtype)
+            frames[name] = pa.array(np.concatenate(parts), dtype)
     table = pa.table({
         "sequence": pa.array([s.sequence for s in sequences], pa.string()),
         "kind": pa.array(["video"] * len(sequences), pa.string()),

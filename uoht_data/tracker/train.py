@@ -20,7 +20,7 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -129,13 +129,16 @@ def _seed_everything(seed: int) -> None:
 
 
 def _init_worker(worker_id: int) -> None:
-    """DataLoader worker setup: one thread each (the workers share the cores), Ctrl-C left to the main process.
+    """DataLoader worker setup: one thread each (the workers share the cores); SIGINT and SIGTERM are left to the
+    main process, which finishes its step, checkpoints and then shuts the workers down (a Ctrl-C or a scheduler's
+    SIGTERM reaches the whole process group, and a worker dying of it would abort the main process mid-step).
 
     Samples are seeded per item (`SampleItem.seed`), so nothing here affects the data; the global generators are
     seeded from torch's per-worker seed only so that any library drawing from them is reproducible too.
     """
     torch.set_num_threads(1)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
     seed = torch.initial_seed()
     np.random.seed(seed % 2**32)
     random.seed(seed)
@@ -274,20 +277,6 @@ def _build_loader(dataset: PairDataset, sampler: HybridSampler, config: TrainCon
         worker_init_fn=_init_worker,
         generator=generator,
     )
-
-
-def _batches(loader: DataLoader, stop: _StopOnSignal) -> Iterator[dict[str, Any]]:
-    """The loader's batches; a worker killed by the same signal that asked us to stop ends the epoch quietly."""
-    iterator = iter(loader)
-    while True:
-        try:
-            yield next(iterator)
-        except StopIteration:
-            return
-        except RuntimeError:
-            if stop.requested is None:
-                raise
-            return
 
 
 def _progress(enabled: bool, epochs: int) -> Any:
@@ -486,7 +475,7 @@ class _Run:
             bar.update(bar.task_ids[0], epoch=self.epoch)
         stop_agreed = False
         last = time.perf_counter()
-        for batch in _batches(self.loader, stop):
+        for batch in self.loader:
             ready = time.perf_counter()
             losses, stop_agreed = self.train_step(batch, keep_rate, stop.requested is not None)
             now = time.perf_counter()
