@@ -108,6 +108,16 @@ def write_lasot_like(root: Path, seed: int, per_class: int = 2, frames: int = 40
             occlusion[frames // 2: frames // 2 + 2] = 1
             write_lasot_sequence(root, f"{cls}-{k + 1}", boxes, full_occlusion=occlusion,
                                  images=_video_frames(rng, boxes, cls))
+    # One aquarium sequence: LaSOT's goldfish class is on the default underwater list, as in the real LaSOT.
+    rng = np.random.default_rng([seed, 1, len(OPEN_AIR_CLASSES)])
+    boxes = np.round(_track(rng, frames))
+    background = underwater_background(rng, IMAGE_SIZE)
+    images = []
+    for box in boxes:
+        image = background + rng.normal(0, 4, background.shape)
+        draw_fish(image, box, (30, 120, 240), facing=1)
+        images.append(np.clip(image, 0, 255).astype(np.uint8))
+    write_lasot_sequence(root, "goldfish-1", boxes, images=images)
     return root
 
 

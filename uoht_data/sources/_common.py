@@ -118,5 +118,5 @@ def escape_template(relative: str) -> str:
 
 
 def visible_from_box(boxes: np.ndarray) -> np.ndarray:
-    """w > 0 and h > 0 (and finite): the box-size part of every dataset's visibility rule."""
-    return np.isfinite(boxes).all(axis=1) & (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+    """w > 0 and h > 0: the box-size part of every dataset's visibility rule (False for NaN sizes too)."""
+    return (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
