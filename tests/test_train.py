@@ -243,11 +243,14 @@ def test_cli_trains_and_reports_errors_in_one_line(manifest: Path, tmp_path: Pat
         """))
     runner = CliRunner()
     out = tmp_path / "run"
-    args = ["train", str(config), "--out", str(out), "--epochs", "1", "--samples-per-epoch", "16", "--no-progress"]
+    args = ["train", str(config), "--out", str(out), "--epochs", "1", "--samples-per-epoch", "16", "--no-progress",
+            "--weights", "lasot=1,ruod=0"]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
-    assert len(read_metrics(out / "metrics.jsonl")) == 2
-    assert tomllib.loads((out / "config.toml").read_text())["train"]["epochs"] == 1
+    records = read_metrics(out / "metrics.jsonl")
+    assert len(records) == 2 and all(r["sources"] == {"lasot": 8, "ruod": 0} for r in records)
+    written = tomllib.loads((out / "config.toml").read_text())
+    assert written["train"]["epochs"] == 1 and written["sampling"]["weights"] == {"lasot": 1.0, "ruod": 0.0}
     again = runner.invoke(app, args)
     assert again.exit_code == 2 and "already holds a run" in again.output and "Traceback" not in again.output
     resumed = runner.invoke(app, ["train", "--out", str(out), "--resume", "--epochs", "2", "--no-progress"])

@@ -20,7 +20,7 @@ import shutil
 import signal
 import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -129,16 +129,14 @@ def _seed_everything(seed: int) -> None:
 
 
 def _init_worker(worker_id: int) -> None:
-    """DataLoader worker setup: one thread each (the workers share the cores); SIGINT and SIGTERM are left to the
-    main process, which finishes its step, checkpoints and then shuts the workers down (a Ctrl-C or a scheduler's
-    SIGTERM reaches the whole process group, and a worker dying of it would abort the main process mid-step).
+    """DataLoader worker setup: one thread each (the workers share the cores), and Ctrl-C ignored: it reaches the
+    whole process group, and the main process finishes its step, checkpoints and then ends the workers itself.
 
     Samples are seeded per item (`SampleItem.seed`), so nothing here affects the data; the global generators are
     seeded from torch's per-worker seed only so that any library drawing from them is reproducible too.
     """
     torch.set_num_threads(1)
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     seed = torch.initial_seed()
     np.random.seed(seed % 2**32)
     random.seed(seed)
@@ -146,7 +144,12 @@ def _init_worker(worker_id: int) -> None:
 
 class _StopOnSignal:
     """While active, SIGINT/SIGTERM ask the loop to checkpoint and stop after the current step; a second SIGINT
-    interrupts at once. Signals can only be caught in the main thread; elsewhere this does nothing."""
+    interrupts at once. Signals can only be caught in the main thread; elsewhere this does nothing.
+
+    A SIGTERM sent to the process group (a batch scheduler's) also kills the DataLoader workers, and torch's
+    SIGCHLD handler would then raise in the middle of the step; so once a stop is requested SIGCHLD is left at
+    its default and the loader's error about dead workers is taken as the end of the epoch (`_batches`).
+    """
 
     def __init__(self) -> None:
         self.requested: int | None = None
@@ -155,6 +158,8 @@ class _StopOnSignal:
     def _handle(self, signum: int, frame: FrameType | None) -> None:
         if self.requested is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt
+        if self.requested is None:
+            self._previous.setdefault(signal.SIGCHLD, signal.signal(signal.SIGCHLD, signal.SIG_DFL))
         self.requested = signum
 
     def __enter__(self) -> "_StopOnSignal":
@@ -253,6 +258,8 @@ def _check_resume(saved: Mapping[str, object], config: TrainConfig, path: Path) 
 def _open_run(out: Path, resume: bool) -> dict[str, Any] | None:
     """The checkpoint to resume from (None for a new run), refusing to overwrite a run that is not resumed."""
     last = out / "last.pt"
+    if out.exists() and not out.is_dir():
+        raise TrainError("run folder is a file", out)
     if resume:
         if not last.is_file():
             raise TrainError("nothing to resume: no last.pt in the run folder", out)
@@ -273,10 +280,27 @@ def _build_loader(dataset: PairDataset, sampler: HybridSampler, config: TrainCon
         collate_fn=collate_pairs,
         pin_memory=cuda,
         drop_last=True,  # OSTrack's training loader drops the last partial batch
-        persistent_workers=config.num_workers > 0,  # keep workers (and their decoded albumentations) across epochs
+        # Workers are forked per epoch, so none outlives an epoch or `train`; forking is cheap next to an epoch's
+        # thousands of steps, as the dataset's albumentations transforms are built before the fork (`_Run`).
+        persistent_workers=False,
         worker_init_fn=_init_worker,
         generator=generator,
     )
+
+
+def _batches(loader: DataLoader, stop: _StopOnSignal) -> Iterator[dict[str, Any]]:
+    """The loader's batches; workers killed by the signal that asked us to stop end the epoch instead of raising."""
+    iterator = iter(loader)
+    while True:
+        try:
+            batch = next(iterator)
+        except StopIteration:
+            return
+        except RuntimeError:
+            if stop.requested is None:
+                raise
+            return
+        yield batch
 
 
 def _progress(enabled: bool, epochs: int) -> Any:
@@ -307,6 +331,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
         saved = _open_run(out, resume)
         if saved is not None:
             _check_resume(saved["extra"]["train_config"], config, out / "last.pt")
+        if ctx.world_size > 1:
+            dist.barrier()  # every rank has checked the run folder before rank 0 writes to it
         return _Run(config, out, ctx, saved).run(progress)
     finally:
         if ctx.owns_group:
@@ -331,8 +357,13 @@ class _Run:
         mcfg = self.bare.cfg
         pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size)
         self.cuda = ctx.device.type == "cuda"
-        self.loader = _build_loader(PairDataset(manifest, pair_cfg, seed=config.seed), self.sampler, config, self.cuda)
+        dataset = PairDataset(manifest, pair_cfg, seed=config.seed)
+        dataset.photometric  # noqa: B018 - build the albumentations transforms (a 1 s import) once, before any fork
+        self.loader = _build_loader(dataset, self.sampler, config, self.cuda)
         self.steps_per_epoch = len(self.sampler) // config.batch_size
+        if self.steps_per_epoch == 0:
+            raise TrainError(f"samples_per_epoch {config.samples_per_epoch} over {ctx.world_size} process(es) is "
+                             f"less than one batch of {config.batch_size} per process")
         self.epoch, self.batches_done, self.step = 1, 0, 0
         if saved is not None:
             self._restore(saved["extra"], saved)
@@ -366,8 +397,11 @@ class _Run:
         if extra["epoch_complete"]:
             self.epoch = int(extra["epoch"]) + 1
         else:
-            self.epoch, self.batches_done = int(extra["epoch"]), int(extra["batches_done"])
             self.sampler.load_state_dict(extra["sampler"])
+            self.epoch = int(extra["epoch"])
+            # Counted from the whole job's position, so that a resume on another world size starts right too.
+            consumed = int(extra["sampler"]["consumed_global"])
+            self.batches_done = consumed // (self.ctx.world_size * self.config.batch_size)
         states = extra["rng"]
         if len(states) == self.ctx.world_size:
             _set_rng_state(states[self.ctx.rank])
@@ -475,7 +509,7 @@ class _Run:
             bar.update(bar.task_ids[0], epoch=self.epoch)
         stop_agreed = False
         last = time.perf_counter()
-        for batch in self.loader:
+        for batch in _batches(self.loader, stop):
             ready = time.perf_counter()
             losses, stop_agreed = self.train_step(batch, keep_rate, stop.requested is not None)
             now = time.perf_counter()

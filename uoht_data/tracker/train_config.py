@@ -20,10 +20,12 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from uoht_data.errors import TrainError
-from uoht_data.tracker.model import TRACKER_SIZES
-from uoht_data.tracker.optim import OptimConfig, uostrack_finetune
+
+if TYPE_CHECKING:
+    from uoht_data.tracker.optim import OptimConfig
 
 PRESETS = ("ostrack", "uostrack-finetune")
 GROUP_BY = ("source", "domain", "class")
@@ -69,6 +71,8 @@ class TrainConfig:
     group_by: str = "source"  # OSTrack's sampler draws a dataset first, then a sequence
 
     def __post_init__(self) -> None:
+        from uoht_data.tracker.model import TRACKER_SIZES  # torch: imported when a config is made, not with the CLI
+
         if self.size not in TRACKER_SIZES:
             raise ValueError(f"size = {self.size!r}; allowed: {', '.join(TRACKER_SIZES)}")
         for name, allowed in (("preset", PRESETS), ("group_by", GROUP_BY), ("device", DEVICES)):
@@ -85,8 +89,10 @@ class TrainConfig:
             raise ValueError(f"samples_per_epoch ({self.samples_per_epoch}) is smaller than one batch "
                              f"({self.batch_size}): an epoch would have no step")
 
-    def optim(self) -> OptimConfig:
+    def optim(self) -> "OptimConfig":
         """The optimiser and schedule: the preset's, with `epochs` and `lr` overridden where given."""
+        from uoht_data.tracker.optim import OptimConfig, uostrack_finetune
+
         base = uostrack_finetune() if self.preset == "uostrack-finetune" else OptimConfig()
         overrides = {k: v for k, v in (("epochs", self.epochs), ("lr", self.lr)) if v is not None}
         return dataclasses.replace(base, **overrides)

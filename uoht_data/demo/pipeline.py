@@ -1,0 +1,190 @@
+"""`uoht demo`: run every stage through the public CLI on the synthetic datasets, then write `report.md`.
+
+Each stage is the real `uoht` sub-command run in-process, so the demo shows exactly what a user's commands do;
+the report quotes only numbers read back from the artefacts those commands wrote.
+"""
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from rich.console import Console
+from rich.rule import Rule
+
+from uoht_data.demo.data import DemoData, write_demo_data
+
+OSTRACK_SOURCES = ("lasot", "got10k", "coco")  # the demo's stand-ins for OSTrack's open-air mix
+UNDERWATER_SOURCE = "ruod"
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The demo's knobs: output folder, training budget and seed."""
+
+    out: Path
+    minutes: float = 3.0  # training wall-clock budget; the whole demo takes about this plus ~1-2 minutes
+    seed: int = 0
+    batch_size: int = 8
+    num_workers: int = 0  # 2 CPU cores: the main process already uses both for the model
+
+
+@dataclass
+class StageLog:
+    """Seconds per stage, for the report."""
+
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def _spec_text(name: str, data: DemoData, sources: Sequence[str]) -> str:
+    roots = {"lasot": data.lasot, "got10k": data.got10k, "coco": data.coco, "ruod": data.ruod}
+    splits = {"lasot": "all", "got10k": "train", "coco": "train2017", "ruod": "train"}
+    body = "".join(f'\n[[sources]]\nkind = "{s}"\nroot = "{roots[s]}"\nsplit = "{splits[s]}"\nweight = 1.0\n'
+                   for s in sources)
+    return f'name = "{name}"\nseed = 0\n{body}'
+
+
+def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Console) -> Path:
+    """Run all stages into `config.out`; `invoke` runs one `uoht` command line and returns its exit code."""
+    out = config.out.resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    log = StageLog()
+
+    def stage(title: str, args: list[str]) -> None:
+        console.print(Rule(f"[bold]{title}"))
+        console.print(f"$ uoht {' '.join(args)}", style="dim", highlight=False)
+        start = time.perf_counter()
+        code = invoke(args)
+        log.seconds[title] = log.seconds.get(title, 0.0) + time.perf_counter() - start
+        if code != 0:
+            raise RuntimeError(f"demo stage '{title}' failed: uoht {' '.join(args)} exited with {code}")
+
+    console.print(Rule("[bold]1. synthetic datasets"))
+    start = time.perf_counter()
+    data = write_demo_data(out / "data", seed=config.seed)
+    log.seconds["1. synthetic datasets"] = time.perf_counter() - start
+    console.print(f"wrote LaSOT-, GOT-10k-, COCO- and RUOD-layout sets and a UTB180-layout look-alike benchmark "
+                  f"under {out / 'data'}")
+
+    specs = out / "specs"
+    specs.mkdir(exist_ok=True)
+    (specs / "ostrack.toml").write_text(_spec_text("ostrack-demo", data, OSTRACK_SOURCES), encoding="utf-8")
+    (specs / "uoht.toml").write_text(_spec_text("uoht-demo", data, (*OSTRACK_SOURCES, UNDERWATER_SOURCE)),
+                                     encoding="utf-8")
+    for recipe in ("ostrack", "uoht"):
+        stage("2. manifests", ["build-manifest", str(specs / f"{recipe}.toml"),
+                               "--out", str(out / "manifests" / recipe)])
+    for recipe in ("ostrack", "uoht"):
+        stage("2. balance", ["stats", str(out / "manifests" / recipe), "--balance",
+                             "--json", str(out / f"balance-{recipe}.json")])
+    stage("2. balance", ["stats", str(out / "manifests" / "uoht"), "--compare", str(specs / "ostrack.toml"),
+                         "--plot", str(out / "balance.png")])
+    stage("3. pair preview", ["preview-pairs", str(out / "manifests" / "uoht"), "--out", str(out / "pairs-ruod.png"),
+                              "-n", "16", "--source", UNDERWATER_SOURCE, "--seed", str(config.seed)])
+    train_config = out / "train.toml"
+    train_config.write_text(
+        f'manifest = "{out / "manifests" / "uoht"}"\n[model]\nsize = "tiny"\n[train]\nepochs = 1000\n'
+        f"samples_per_epoch = {config.batch_size * 16}\nbatch_size = {config.batch_size}\n"
+        f"num_workers = {config.num_workers}\nseed = {config.seed}\nmax_minutes = {config.minutes}\n",
+        encoding="utf-8")
+    stage("4. training", ["train", str(train_config), "--out", str(out / "run")])
+    checkpoint = out / "run" / "last.pt"
+    bench = data.benchmark
+    for mode in ("no-mbpp", "mbpp"):
+        stage("5. evaluation", ["eval", str(checkpoint), "--benchmark", str(bench / "benchmark.json"),
+                                "--root", str(bench), "--out", str(out / "results" / mode), f"--{mode}"])
+    stage("5. evaluation", ["score", "--benchmark", str(bench / "benchmark.json"), "--root", str(bench),
+                            "--results", str(out / "results" / "no-mbpp"), "--results", str(out / "results" / "mbpp"),
+                            "--json", str(out / "scores.json"), "--plot", str(out / "curves.png")])
+    report = write_report(out, log)
+    console.print(Rule("[bold]6. report"))
+    console.print(f"wrote {report}")
+    return report
+
+
+def _load(path: Path) -> dict:
+    return json.loads(path.read_text(encoding="utf-8"))
+
+
+def _training_summary(run: Path) -> dict[str, float]:
+    """Loss of the first and last epoch (means over their steps), steps, samples/s and data wait, from metrics."""
+    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text(encoding="utf-8").splitlines() if line]
+    epochs = sorted({r["epoch"] for r in rows})
+    first = [r["loss"] for r in rows if r["epoch"] == epochs[0]]
+    last = [r["loss"] for r in rows if r["epoch"] == epochs[-1]]
+    return {"epochs": len(epochs), "steps": len(rows), "first_loss": sum(first) / len(first),
+            "last_loss": sum(last) / len(last),
+            "samples_per_s": sum(r.get("samples_per_s", 0.0) for r in rows) / len(rows),
+            "data_wait": sum(r.get("data_wait_fraction", 0.0) for r in rows) / len(rows)}
+
+
+def _score_rows(scores: dict) -> list[tuple[str, str, float, float, float]]:
+    """(result folder, subset, AUC, precision, normalised precision) for the overall set and each subset."""
+    rows = []
+    for label, report in scores.items():
+        rows.append((label, "all", report["auc"], report["precision"], report["norm_precision"]))
+        for subset, values in report.get("subsets", {}).items():
+            rows.append((label, subset, values["auc"], values["precision"], values["norm_precision"]))
+    return rows
+
+
+def write_report(out: Path, log: StageLog) -> Path:
+    """`report.md`: every artefact linked, with the numbers read back from them."""
+    balance = {r: _load(out / f"balance-{r}.json") for r in ("ostrack", "uoht")}
+    manifests = {r: _load(out / "manifests" / r / "manifest.json") for r in ("ostrack", "uoht")}
+    train = _training_summary(out / "run")
+    scores = _load(out / "scores.json")
+    if "auc" in scores:  # a single result folder is reported without labels
+        scores = {"results": scores}
+    timing = {mode: _load(out / "results" / mode / "timing.json") for mode in ("no-mbpp", "mbpp")}
+    lines = ["# uoht demo report", "",
+             "Every number below was measured by this run on the synthetic data it wrote "
+             f"(`{out / 'data'}`); nothing is canned.", "", "## 1-2. Manifests and balance", "",
+             "| recipe | sources | sequences | frames | underwater share of draws | headline |",
+             "| --- | --- | --- | --- | --- | --- |"]
+    for recipe in ("ostrack", "uoht"):
+        sources = manifests[recipe]["sources"]
+        lines.append(f"| [{recipe}](manifests/{recipe}/manifest.json) | {', '.join(sources)} | "
+                     f"{sum(s['sequences'] for s in sources.values())} | {sum(s['frames'] for s in sources.values())}"
+                     f" | {100 * balance[recipe]['domains']['underwater']['sample_share']:.1f} % | "
+                     f"{balance[recipe]['summary']['headline']} |")
+    lines += ["", "Balance JSON: [ostrack](balance-ostrack.json), [uoht](balance-uoht.json); chart of both recipes "
+              "side by side:", "", "![balance](balance.png)", "", "## 3. UOHT pairs from the underwater detection set",
+              "", "Template (yellow box) and augmented search crop (green box), applied augmentations under each:", "",
+              "![pairs](pairs-ruod.png)", "", "## 4. Training (tiny OSTrack, CPU)", "",
+              f"{train['epochs']} epochs, {train['steps']} steps, {train['samples_per_s']:.1f} samples/s, data wait "
+              f"{100 * train['data_wait']:.1f} % of step time. Mean loss (focal + 2 GIoU + 5 L1) fell from "
+              f"{train['first_loss']:.3f} in the first epoch to {train['last_loss']:.3f} in the last.", "",
+              "Metrics: [metrics.jsonl](run/metrics.jsonl), checkpoint [last.pt](run/last.pt), resolved config "
+              "[config.toml](run/config.toml).", "", "![loss](run/loss.png)", "",
+              "## 5. Evaluation on the look-alike benchmark (UTB180 layout)", "",
+              "| results | subset | AUC | precision@20px | norm. precision@0.20 |", "| --- | --- | --- | --- | --- |"]
+    rows = _score_rows(scores)
+    lines += [f"| {label} | {subset} | {auc:.2f} | {prec:.2f} | {norm:.2f} |"
+              for label, subset, auc, prec, norm in rows]
+    fps = {mode: t.get("fps", float("nan")) for mode, t in timing.items()}
+    lines += ["", f"Tracking speed: {fps['no-mbpp']:.1f} fps without MBPP, {fps['mbpp']:.1f} fps with MBPP "
+              f"(MBPP's own cost {timing['mbpp'].get('mbpp_ms_per_frame', float('nan')):.3f} ms per frame).", "",
+              "![curves](curves.png)", "", _verdict(rows), "", "## Stage times", "",
+              "| stage | seconds |", "| --- | --- |"]
+    lines += [f"| {name} | {seconds:.1f} |" for name, seconds in log.seconds.items()]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _verdict(rows: list[tuple[str, str, float, float, float]]) -> str:
+    """One honest sentence on whether MBPP helped on the similar subset."""
+    auc = {(label, subset): a for label, subset, a, _, _ in rows}
+    labels = sorted({label for label, _, _, _, _ in rows})
+    plain = next((label for label in labels if "no-mbpp" in label), None)
+    mbpp = next((label for label in labels if label != plain and "mbpp" in label), None)
+    if plain is None or mbpp is None or (plain, "similar") not in auc:
+        return "MBPP and max-response could not be compared on a similar subset."
+    gain = auc[(mbpp, "similar")] - auc[(plain, "similar")]
+    if gain > 0.5:
+        return (f"On the similar subset MBPP raised AUC by {gain:.2f} points over the max-response rule.")
+    return (f"On the similar subset MBPP changed AUC by {gain:+.2f} points: within the demo's budget the tiny model "
+            "has not learnt a score map good enough for MBPP's candidates to help. This is the honest outcome of a "
+            "few CPU minutes, not the paper's setting (ViT-B, 300 epochs on GPUs).")
