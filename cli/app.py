@@ -2,7 +2,7 @@
 
 import typer
 
-from uoht_cli import build, stats
+from uoht_cli import build, demo, stats
 from uoht_cli import eval as eval_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
@@ -23,6 +23,7 @@ app.command("score")(score_cli.score_command)
 app.command("stats")(stats.stats_command)
 app.command("train")(train_cli.train_command)
 app.command("preview-pairs")(preview_cli.preview_pairs_command)
+app.command("demo")(demo.demo_command)
 
 
 def main() -> None:

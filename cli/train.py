@@ -1,26 +1,20 @@
 """`uoht train`: a config TOML (every key also a flag) -> a training run folder, resumable with --resume."""
 
 import os
-import tomllib
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from uoht_data._toml import read_toml
 from uoht_data.balance import parse_weights
 from uoht_data.errors import TrainError, UohtError
 from uoht_data.tracker.train_config import PRESETS, TrainConfig, config_from_table
 
 
 def _read_config(path: Path, overrides: dict[str, object]) -> TrainConfig:
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise TrainError("config file not found", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise TrainError(f"not valid TOML: {exc}", path) from None
-    return config_from_table(raw, path.resolve(), **overrides)
+    return config_from_table(read_toml(path, TrainError), path.resolve(), **overrides)
 
 
 def train_command(
@@ -48,6 +42,8 @@ def train_command(
     ce_warm_epochs: Annotated[int | None, typer.Option(help="Epochs over which the CE keep rate falls.")] = None,
     device: Annotated[str | None, typer.Option(help="auto | cpu | cuda.")] = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast on CUDA.")] = None,
+    max_minutes: Annotated[float | None, typer.Option(help="Stop after the epoch in which this wall-clock budget "
+                                                           "(minutes) runs out.")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train the bundled OSTrack on a manifest's hybrid stream; flags override the config's keys.
@@ -63,7 +59,7 @@ def train_command(
             "manifest": manifest, "size": size, "preset": preset, "epochs": epochs,
             "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
             "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
-            "device": device, "bf16": bf16, "init_checkpoint": init_checkpoint,
+            "device": device, "bf16": bf16, "max_minutes": max_minutes, "init_checkpoint": init_checkpoint,
             "pretrained_backbone": pretrained_backbone,
             "weights": None if weights is None else parse_weights(weights),
         }

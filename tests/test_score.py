@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from typer.testing import CliRunner
-from uoht_cli.app import app
 
+from uoht_cli.app import app
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.evaluation.score import prepare_prediction, score_boxes, score_results

@@ -110,7 +110,7 @@ def test_cli_strict_exit_codes_and_earlier_manifest_kept(tmp_path: Path) -> None
     lenient = runner.invoke(app, ["build-manifest", str(spec), "--out", str(tmp_path / "m")])
     assert lenient.exit_code == 0 and "rejected 1" in lenient.output
     missing = runner.invoke(app, ["build-manifest", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "m")])
-    assert missing.exit_code == 2 and "spec file not found" in missing.output
+    assert missing.exit_code == 2 and "file not found" in missing.output
 
 
 def test_real_lasot_annotations(tmp_path: Path, shared_dir: Path) -> None:

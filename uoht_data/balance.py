@@ -7,12 +7,12 @@ large draw's empirical frequencies converge to them. Expected share of domain d 
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from uoht_data._toml import read_toml
 from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError, SpecError
 from uoht_data.manifest.load import Manifest, load_manifest
@@ -171,12 +171,7 @@ def recipe_for(manifest: Manifest, other: str, group_by: GroupBy = "source",
 
 def spec_weights_of(path: Path) -> tuple[str, dict[str, float]]:
     """A spec's name and per-source weights, without resolving roots (a recipe may name ${UOHT_DATA} paths)."""
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SpecError("spec file not found", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"not valid TOML: {exc}", path) from None
+    raw = read_toml(path, SpecError)
     sources = raw.get("sources")
     if not isinstance(sources, list) or not all(isinstance(s, dict) for s in sources):
         raise SpecError("needs [[sources]] tables", path)

@@ -2,10 +2,10 @@
 
 import os
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from uoht_data._toml import read_toml
 from uoht_data.errors import SpecError
 
 KINDS = ("lasot", "got10k", "trackingnet", "coco", "ruod", "fishextend")
@@ -91,13 +91,7 @@ class Spec:
 def load_spec(path: str | Path, check_roots: bool = True) -> Spec:
     """Read and validate a spec file; every problem is a `SpecError` naming the file, the key and what is allowed."""
     path = Path(path).resolve()
-    try:
-        raw = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SpecError("spec file not found", path) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"not valid TOML: {exc}", path) from None
-    return parse_spec(raw, path, check_roots=check_roots)
+    return parse_spec(read_toml(path, SpecError), path, check_roots=check_roots)
 
 
 def parse_spec(raw: dict[str, object], path: Path, check_roots: bool = True) -> Spec:

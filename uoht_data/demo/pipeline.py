@@ -125,7 +125,8 @@ def _score_rows(scores: dict) -> list[tuple[str, str, float, float, float]]:
     for label, report in scores.items():
         rows.append((label, "all", report["auc"], report["precision"], report["norm_precision"]))
         for subset, values in report.get("subsets", {}).items():
-            rows.append((label, subset, values["auc"], values["precision"], values["norm_precision"]))
+            if subset != "all":
+                rows.append((label, subset, values["auc"], values["precision"], values["norm_precision"]))
     return rows
 
 

@@ -470,9 +470,10 @@ class _Run:
         bar = _progress(progress and ctx.is_main, config.epochs)
         interrupted = False
         last_done = self.epoch - 1
+        deadline = None if config.max_minutes is None else time.monotonic() + 60 * config.max_minutes
         try:
             with _StopOnSignal() as stop:
-                while self.epoch <= config.epochs and not interrupted:
+                while self.epoch <= config.epochs and not interrupted and not self._past(deadline):
                     interrupted = self._epoch(stop, metrics, bar)
                     if self.batches_done < self.steps_per_epoch:  # stopped by a signal inside the epoch
                         self.save(out / "last.pt", complete=False)
@@ -493,6 +494,15 @@ class _Run:
         if ctx.is_main and (out / "metrics.jsonl").stat().st_size:
             plot_losses(out / "metrics.jsonl", out / "loss.png")
         return TrainResult(out=out, epoch=last_done, step=self.step, interrupted=interrupted, model=self.bare)
+
+    def _past(self, deadline: float | None) -> bool:
+        """Whether the wall-clock budget is spent (agreed across ranks, so all stop after the same epoch)."""
+        if deadline is None:
+            return False
+        past = torch.tensor([float(time.monotonic() > deadline)], device=self.ctx.device)
+        if self.ctx.world_size > 1:
+            dist.all_reduce(past, op=dist.ReduceOp.MAX)
+        return bool(past.item())
 
     def _epoch(self, stop: _StopOnSignal, metrics: _MetricsLog | None, bar: Any) -> bool:
         """The rest of the current epoch; True when a signal asked to stop."""

@@ -35,7 +35,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "": ("manifest",),
     "model": ("size", "init_checkpoint", "pretrained_backbone"),
     "train": ("preset", "epochs", "samples_per_epoch", "batch_size", "num_workers", "lr", "seed", "ce_start_epoch",
-              "ce_warm_epochs", "device", "bf16"),
+              "ce_warm_epochs", "device", "bf16", "max_minutes"),
     "sampling": ("weights", "group_by"),
 }
 # Fields that fix the model and the sample stream: a resumed run must keep them (epochs, lr, workers may change).
@@ -69,6 +69,7 @@ class TrainConfig:
     bf16: bool = True  # uoht's own: bf16 autocast on CUDA (OSTrack TRAIN.AMP is off; bf16 needs no loss scaling)
     weights: dict[str, float] | None = None  # None: the manifest spec's per-source weights (OSTrack DATASETS_RATIO)
     group_by: str = "source"  # OSTrack's sampler draws a dataset first, then a sequence
+    max_minutes: float | None = None  # uoht's own: stop after the epoch in which this wall-clock budget runs out
 
     def __post_init__(self) -> None:
         from uoht_data.tracker.model import TRACKER_SIZES  # torch: imported when a config is made, not with the CLI
@@ -83,6 +84,8 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and value < low:
                 raise ValueError(f"{name} must be >= {low}, got {value}")
+        if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
+            raise ValueError(f"max_minutes must be a positive number, got {self.max_minutes}")
         if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"lr must be a positive number, got {self.lr}")
         if self.samples_per_epoch < self.batch_size:
