@@ -55,8 +55,11 @@ def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
     counts = np.array([blobs[i].count(b"\n") for i in good], dtype=np.int64)
     table = _parse_csv(b"".join(blobs[i] for i in good)) if good else None
     if table is not None and table.num_rows == int(counts.sum()):
-        boxes = np.stack([to_numpy(table.column(n)) for n in _BOX_NAMES], axis=1).astype(np.float32, copy=False)
-        bad_rows = np.flatnonzero(~np.isfinite(boxes).all(axis=1))
+        boxes = np.empty((table.num_rows, 4), dtype=np.float32)
+        for k, name in enumerate(_BOX_NAMES):
+            boxes[:, k] = to_numpy(table.column(name))
+        integers = pa.types.is_integer(table.schema.field("x").type)  # integers cannot be NaN or infinite
+        bad_rows = [] if integers else np.flatnonzero(~np.isfinite(boxes).all(axis=1))
         ends = np.cumsum(counts)
         bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
         start = 0
@@ -86,7 +89,8 @@ def _parse_csv(data: bytes) -> pa.Table | None:
                 read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
                 parse_options=pacsv.ParseOptions(delimiter=",", ignore_empty_lines=False),
                 convert_options=pacsv.ConvertOptions(column_types={n: column_type for n in _BOX_NAMES},
-                                                     strings_can_be_null=False, quoted_strings_can_be_null=False),
+                                                     null_values=[], strings_can_be_null=False,
+                                                     quoted_strings_can_be_null=False),
             )
         except pa.ArrowInvalid:
             continue
@@ -122,13 +126,17 @@ def read_flags(path: Path, sequence: str, expected: int, separator: bytes) -> tu
     number of boxes (`expected`).
     """
     try:
-        data = path.read_bytes().replace(b"\r", b"").strip()
+        data = path.read_bytes().strip()
     except OSError as exc:
         return None, Reject(sequence, str(path), None, f"cannot read flag file: {exc.strerror}")
-    if separator == b",":
-        data = data.replace(b"\n", b"").replace(b" ", b"")
-    digits = data.replace(separator, b"")
-    count = data.count(separator) + 1 if data else 0
+    if data[1::2] == separator * (len(data) // 2):  # strict "d,d,d": every other byte a separator, no copies
+        digits, count = data[0::2], (len(data) + 1) // 2
+    else:
+        data = data.replace(b"\r", b"")
+        if separator == b",":
+            data = data.replace(b"\n", b"").replace(b" ", b"")
+        digits = data.replace(separator, b"")
+        count = data.count(separator) + 1 if data else 0
     values = np.frombuffer(digits, dtype=np.uint8) - np.uint8(ord("0"))  # bytes below '0' wrap to > 9
     # Fast path: one digit per field (every official flag file); anything else is parsed to find the bad field.
     if len(digits) != count or (values.size and values.max() > 9):
