@@ -5,6 +5,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich import box
 from rich.console import Console
 from rich.table import Table
 
@@ -64,20 +65,22 @@ def _pct(share: float) -> str:
 
 def _print_sources(console: Console, report: dict, balance: bool) -> None:
     title = f"sources of {report['summary']['name']} ({report['summary']['manifest']})"
-    table = Table(title=title)
-    columns = ["source", "kind", "sequences", "eligible", "frames", "visible frames", "classes", "underwater seq."]
-    if balance:
-        columns += ["weight", "share of draws", "underwater of its draws"]
-    for column in columns:
-        table.add_column(column, justify="left" if column in ("source", "kind") else "right")
+    table = Table(title=title, caption="uw = underwater", box=box.SIMPLE_HEAD)
+    for column in ("source", "seqs", "eligible", "frames", "visible", "classes", "uw seqs"):
+        table.add_column(column, justify="left" if column == "source" else "right")
     for name, s in report["sources"].items():
-        row = [name, s["kind"], f"{s['sequences']:,}", f"{s['eligible']:,}", f"{s['frames']:,}",
-               f"{s['visible_frames']:,}", f"{s['classes']:,}", f"{s['underwater_sequences']:,}"]
-        if balance:
-            weight = "-" if s["weight"] is None else f"{s['weight']:g}"
-            row += [weight, _pct(s["sample_share"]), _pct(s["underwater_share"])]
-        table.add_row(*row)
+        table.add_row(name, f"{s['sequences']:,}", f"{s['eligible']:,}", f"{s['frames']:,}",
+                      f"{s['visible_frames']:,}", f"{s['classes']:,}", f"{s['underwater_sequences']:,}")
     console.print(table)
+    if not balance:
+        return
+    draws = Table(title="draws per source (expected per epoch)", box=box.SIMPLE_HEAD)
+    for column in ("source", "weight", "share of draws", "underwater of its draws"):
+        draws.add_column(column, justify="left" if column == "source" else "right")
+    for name, s in report["sources"].items():
+        draws.add_row(name, "-" if s["weight"] is None else f"{s['weight']:g}", _pct(s["sample_share"]),
+                      _pct(s["underwater_share"]))
+    console.print(draws)
 
 
 def _print_balance(console: Console, report: dict) -> None:
