@@ -159,11 +159,11 @@ def clip_box(boxes: np.ndarray, image_size: tuple[int, int], margin: float = 10.
     """Clip x, y, w, h boxes into a (width, height) image, keeping `margin` pixels, as OSTrack's tracker does."""
     boxes = np.asarray(boxes, dtype=np.float64)
     width, height = image_size
-    x1 = np.clip(boxes[..., 0], 0.0, width - margin)
-    y1 = np.clip(boxes[..., 1], 0.0, height - margin)
-    x2 = np.clip(boxes[..., 0] + boxes[..., 2], margin, width)
-    y2 = np.clip(boxes[..., 1] + boxes[..., 3], margin, height)
-    return np.stack([x1, y1, np.maximum(margin, x2 - x1), np.maximum(margin, y2 - y1)], axis=-1)
+    corners = boxes.copy()
+    corners[..., 2:] += boxes[..., :2]  # x1, y1, x2, y2, clipped in one call
+    corners = np.clip(corners, (0.0, 0.0, margin, margin), (width - margin, height - margin, width, height))
+    corners[..., 2:] = np.maximum(margin, corners[..., 2:] - corners[..., :2])
+    return corners
 
 
 def extract_candidates(
