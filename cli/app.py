@@ -16,15 +16,14 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-# Explicit registration, one line per stage (no plugin discovery).
+# Explicit registration, one line per stage, in pipeline order (no plugin discovery).
 app.command("build-manifest")(build.build_manifest_command)
+app.command("stats")(stats.stats_command)
+app.command("preview-pairs")(preview_cli.preview_pairs_command)
+app.command("train")(train_cli.train_command)
 app.command("eval")(eval_cli.eval_command)
 app.command("score")(score_cli.score_command)
-app.command("stats")(stats.stats_command)
-app.command("train")(train_cli.train_command)
-app.command("preview-pairs")(preview_cli.preview_pairs_command)
 app.command("demo")(demo.demo_command)
-
 
 def main() -> None:
     """Console-script entry point."""

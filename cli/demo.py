@@ -15,9 +15,12 @@ def demo_command(
     minutes: Annotated[float, typer.Option(min=0.05, help="Training budget in minutes (wall clock).")] = 3.0,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the synthetic data, sampling and training.")] = 0,
 ) -> None:
-    """Write small synthetic LaSOT/GOT-10k/COCO/RUOD-layout datasets and a UTB180-layout look-alike benchmark, then
-    build both recipes' manifests, report their balance, preview UOHT pairs, train the tiny OSTrack, evaluate it with
-    and without MBPP, score both and write OUT/report.md."""
+    """Run the whole pipeline end to end on synthetic data it writes itself, and write OUT/report.md.
+
+    Writes small LaSOT/GOT-10k/COCO/RUOD-layout datasets and a UTB180-layout look-alike benchmark, builds both
+    recipes' manifests, reports their balance, previews UOHT pairs, trains the tiny OSTrack for --minutes, evaluates
+    it with and without MBPP and scores both.
+    """
     from uoht_cli.app import app  # the demo runs the real sub-commands
 
     console = Console()

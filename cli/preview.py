@@ -17,8 +17,11 @@ def preview_pairs_command(
     source: Annotated[str | None, typer.Option(help="Only this source (default: round-robin over all).")] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the rows and the pairs drawn.")] = 0,
 ) -> None:
-    """Draw N pairs from MANIFEST and write a contact sheet: template and search crops with the boxes drawn and
-    the applied augmentations written under each pair. A missing manifest or unknown source is exit 2."""
+    """Draw N pairs from MANIFEST and write a contact sheet of what the model is fed.
+
+    Template and search crops with their boxes drawn and the applied augmentations written under each pair.
+    A missing manifest or unknown source is exit 2.
+    """
     from uoht_data.manifest.load import load_manifest  # heavy imports after argument parsing
     from uoht_data.pairs.preview import preview_pairs
 
