@@ -73,6 +73,7 @@ def test_frame_paths_and_image_checks(tmp_path: Path) -> None:
     (b"1,2,3,4\n1,2,3,4\nnan,2,3,4\n", 3, "NaN"),
     (b"1,2,3,4\n1,2,,4\n", 2, "not a number"),  # an empty field is not a null box
     (b"1,2,3,4\n\n1,2,3,4\n", 2, "expected 4 fields"),
+    (b"", None, "empty box file"),
 ])
 def test_malformed_box_lines_are_rejected_with_line(tmp_path: Path, content: bytes, line: int, reason: str) -> None:
     root = tmp_path / "LaSOT"

@@ -29,16 +29,18 @@ class BoxFile:
 
 
 def _normalise(data: bytes) -> bytes:
-    """Drop CR and trailing blank lines so the CSV pass sees `a,b,c,d\\n` rows.
+    """Drop CR and trailing blank lines (and the last newline) so the joined CSV pass sees `a,b,c,d` rows.
 
     Comma files keep their padding spaces (the CSV reader trims them, and `12 34` stays an error rather than
     becoming 1234); files without a comma are whitespace-separated and get their runs of spaces/tabs turned
     into single commas.
     """
-    data = data.replace(b"\r", b"").rstrip(b" \t\n")
+    if b"\r" in data:
+        data = data.replace(b"\r", b"")
+    data = data.rstrip(b" \t\n")
     if data and b"," not in data:
         data = b"\n".join(b",".join(line.split()) for line in data.split(b"\n"))
-    return data + b"\n" if data else data
+    return data
 
 
 def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
@@ -52,8 +54,10 @@ def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
             blobs.append(None)
             results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
     good = [i for i, b in enumerate(blobs) if b is not None]
-    counts = np.array([blobs[i].count(b"\n") for i in good], dtype=np.int64)
-    table = _parse_csv(b"".join(blobs[i] for i in good)) if good else None
+    counts = np.array([blobs[i].count(b"\n") + 1 if blobs[i] else 0 for i in good], dtype=np.int64)
+    # Joined with the newline each normalised file lacks: no per-file copy to append one.
+    joined = b"\n".join(blobs[i] for i in good if blobs[i])
+    table = _parse_csv(joined + b"\n") if joined else None
     if table is not None and table.num_rows == int(counts.sum()):
         boxes = np.empty((table.num_rows, 4), dtype=np.float32)
         for k, name in enumerate(_BOX_NAMES):
@@ -65,7 +69,7 @@ def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
         start = 0
         for k, i in enumerate(good):
             stop = int(ends[k])
-            if k in bad_files:
+            if k in bad_files or stop == start:  # an empty file is reported by the slow parse
                 results[i] = _parse_slow(paths[i], sequences[i], blobs[i])
             else:
                 results[i] = BoxFile(paths[i], boxes[start:stop], None)
@@ -100,7 +104,7 @@ def _parse_csv(data: bytes) -> pa.Table | None:
 def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
     """Line-by-line parse of one file, to report its first bad line."""
     rows: list[list[float]] = []
-    for number, line in enumerate(data.split(b"\n")[:-1] if data else [], start=1):
+    for number, line in enumerate(data.split(b"\n") if data else [], start=1):
         fields = line.split(b",") if line.strip() else []  # as the CSV pass: commas only, padding trimmed
         if len(fields) != 4:
             return BoxFile(path, None, Reject(sequence, str(path), number,
