@@ -1,6 +1,7 @@
 """The `uoht` command line: one typer sub-command per pipeline stage, each defined in its own module."""
 
 import typer
+from rich.console import Console
 
 from uoht_cli import build, demo, stats
 from uoht_cli import eval as eval_cli
@@ -26,5 +27,9 @@ app.command("score")(score_cli.score_command)
 app.command("demo")(demo.demo_command)
 
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point: an operating-system error (permissions, a full disk) is one line and exit 2."""
+    try:
+        app()
+    except OSError as exc:
+        Console(stderr=True, soft_wrap=True).print(f"[red]error:[/] {exc}", highlight=False)
+        raise SystemExit(2) from None

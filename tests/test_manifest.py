@@ -1,6 +1,8 @@
 """Manifest build and load: schema, atomic replacement, safety of the output folder, zero-copy slices."""
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -98,3 +100,13 @@ def test_domain_overrides_and_class_lists(tmp_path: Path) -> None:
     m = load_manifest(tmp_path / "m")
     assert dict(zip(m.column("sequence"), m.column("domain"), strict=True)) == {
         "bird-1": "underwater", "crab-1": "open-air", "turtle-1": "underwater", "turtle-2": "open-air"}
+
+
+def test_cli_os_error_is_one_line(tmp_path: Path) -> None:
+    """An unwritable output (here: under a file) is exit 2 with one line, not a traceback."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    done = subprocess.run([sys.executable, "-c", "from uoht_cli.app import main; main()", "build-manifest",
+                           str(_two_sources(tmp_path)), "--out", str(blocker / "m")], capture_output=True, text=True)
+    assert done.returncode == 2
+    assert "Not a directory" in done.stderr and "Traceback" not in done.stderr
