@@ -67,15 +67,13 @@ class ScanOptions:
 def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceScan:
     """Assemble the tables of a video source from its parsed sequences."""
     counts = np.array([len(s.boxes) for s in sequences], dtype=np.int64)
-    boxes = np.concatenate([s.boxes for s in sequences]) if sequences else np.zeros((0, 4), np.float32)
     frames: dict[str, pa.Array] = {
         # Dictionary-encoded: one string per sequence, not per frame (3.5M strings would dominate the build).
         "sequence": pa.DictionaryArray.from_arrays(pa.array(np.repeat(np.arange(len(sequences), dtype=np.int32),
                                                                       counts)),
                                                    pa.array([s.sequence for s in sequences], pa.string())),
         "frame": pa.array(_local_frame_index(counts), pa.int32()),
-        # One transpose: pyarrow converts a strided numpy column ~30x slower than a contiguous one.
-        **dict(zip("xywh", (pa.array(c) for c in np.ascontiguousarray(boxes.T, dtype=np.float32)), strict=True)),
+        **{name: pa.array(_box_column(sequences, k)) for k, name in enumerate("xywh")},
         "visible": pa.array(np.concatenate([s.visible for s in sequences]) if sequences else [], pa.bool_()),
     }
     for name, dtype in FLAG_COLUMNS.items():
@@ -96,6 +94,13 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
         "frame_base": pa.array([s.frame_base for s in sequences], pa.int32()),
     })
     return SourceScan(sequences=table, frames=pa.table(frames), rejects=rejects)
+
+
+def _box_column(sequences: list[VideoSequence], k: int) -> np.ndarray:
+    """Coordinate k of every box as one contiguous float32 array (pyarrow converts a strided numpy column ~30x
+    slower than a contiguous one, and one concatenation per column copies the boxes only once)."""
+    parts = [s.boxes[:, k] for s in sequences]
+    return np.concatenate(parts).astype(np.float32, copy=False) if parts else np.zeros(0, np.float32)
 
 
 def _local_frame_index(counts: np.ndarray) -> np.ndarray:
