@@ -75,7 +75,8 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     if strict and rejects.num_rows:
         raise StrictBuildError(rejects, spec.path)
     summaries = tuple(_summary(source, scan) for source, scan in scans)
-    tmp = out.parent / f".{out.name}.tmp-{uuid.uuid4().hex[:8]}"
+    _remove_stale(out)
+    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
     try:
         tmp.mkdir(parents=True)
         _write(tmp, spec, scans, rejects, summaries)
@@ -84,6 +85,26 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
         if tmp.exists():
             shutil.rmtree(tmp)
     return BuildResult(out=out, summaries=summaries, rejects=rejects)
+
+
+def _remove_stale(out: Path) -> None:
+    """Delete the temporary folders of earlier builds of `out` that were killed (their process is gone)."""
+    if not out.parent.is_dir():
+        return
+    for folder in out.parent.glob(f".{out.name}.tmp-*-*"):
+        pid = folder.name.rsplit("-", 2)[-2]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
 
 
 def _check_target(out: Path) -> None:
