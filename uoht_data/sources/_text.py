@@ -23,7 +23,7 @@ _BOX_NAMES = ["x", "y", "w", "h"]
 class BoxFile:
     """A parsed box file: (n, 4) float32 boxes, or `reject` saying why it could not be used."""
 
-    path: Path
+    path: Path | str
     boxes: np.ndarray | None
     reject: Reject | None
 
@@ -43,13 +43,18 @@ def _normalise(data: bytes) -> bytes:
     return data
 
 
-def read_box_files(paths: list[Path], sequences: list[str]) -> list[BoxFile]:
+def _read(path: Path | str) -> bytes:
+    with open(path, "rb") as file:  # plain open: Path.read_bytes costs ~10 us more per file, 4200 files for LaSOT
+        return file.read()
+
+
+def read_box_files(paths: list[Path] | list[str], sequences: list[str]) -> list[BoxFile]:
     """Parse `x,y,w,h` files (comma, tab or space separated; CRLF and leading spaces allowed)."""
     blobs: list[bytes | None] = []
     results: dict[int, BoxFile] = {}
     for i, path in enumerate(paths):
         try:
-            blobs.append(_normalise(path.read_bytes()))
+            blobs.append(_normalise(_read(path)))
         except OSError as exc:
             blobs.append(None)
             results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
@@ -101,7 +106,7 @@ def _parse_csv(data: bytes) -> pa.Table | None:
     return None
 
 
-def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
+def _parse_slow(path: Path | str, sequence: str, data: bytes) -> BoxFile:
     """Line-by-line parse of one file, to report its first bad line."""
     rows: list[list[float]] = []
     for number, line in enumerate(data.split(b"\n") if data else [], start=1):
@@ -123,14 +128,15 @@ def _parse_slow(path: Path, sequence: str, data: bytes) -> BoxFile:
     return BoxFile(path, np.asarray(rows, dtype=np.float32), None)
 
 
-def read_flags(path: Path, sequence: str, expected: int, separator: bytes) -> tuple[np.ndarray | None, Reject | None]:
+def read_flags(path: Path | str, sequence: str, expected: int, separator: bytes
+               ) -> tuple[np.ndarray | None, Reject | None]:
     """Parse a file of small integers (0/1 flags, GOT-10k cover 0-8) separated by `separator` (b',' or b'\\n').
 
     Returns the uint8 values, or a reject when the file is unreadable, malformed, or its length differs from the
     number of boxes (`expected`).
     """
     try:
-        data = path.read_bytes().strip()
+        data = _read(path).strip()
     except OSError as exc:
         return None, Reject(sequence, str(path), None, f"cannot read flag file: {exc.strerror}")
     if data[1::2] == separator * (len(data) // 2):  # strict "d,d,d": every other byte a separator, no copies

@@ -5,6 +5,7 @@ never from the box (most absent LaSOT frames keep a non-zero box; a box at x = 0
 Splits: `test` is the official 280-sequence list (package data), `train` every other sequence, `all` both.
 """
 
+import os
 import re
 from importlib import resources
 from pathlib import Path
@@ -48,8 +49,8 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     pairs = _discover(source.root, source.split, test)
     if options.set_total:
         options.set_total(len(pairs))
-    seq_dirs = [source.root / cls / seq for cls, seq in pairs]
-    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], [seq for _, seq in pairs])
+    seq_dirs = [os.path.join(source.root, cls, seq) for cls, seq in pairs]  # strings: 4200 paths, no pathlib
+    box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], [seq for _, seq in pairs])
     rejects: list[Reject] = []
     parsed: list[VideoSequence] = []
     for (cls, seq), seq_dir, box_file in zip(pairs, seq_dirs, box_files, strict=True):
@@ -57,8 +58,8 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
             rejects.append(box_file.reject)
             continue
         boxes = box_file.boxes
-        occluded, bad_occ = read_flags(seq_dir / "full_occlusion.txt", seq, len(boxes), b",")
-        out_of_view, bad_oov = read_flags(seq_dir / "out_of_view.txt", seq, len(boxes), b",")
+        occluded, bad_occ = read_flags(os.path.join(seq_dir, "full_occlusion.txt"), seq, len(boxes), b",")
+        out_of_view, bad_oov = read_flags(os.path.join(seq_dir, "out_of_view.txt"), seq, len(boxes), b",")
         if bad_occ or bad_oov:
             rejects.extend(r for r in (bad_occ, bad_oov) if r)
             continue
