@@ -64,11 +64,14 @@ def read_box_files(paths: list[Path] | list[str], sequences: list[str]) -> list[
     joined = b"\n".join(blobs[i] for i in good if blobs[i])
     table = _parse_csv(joined + b"\n") if joined else None
     if table is not None and table.num_rows == int(counts.sum()):
-        boxes = np.empty((table.num_rows, 4), dtype=np.float32)
+        # Column-major: each file's boxes are a (n, 4) view whose columns are contiguous, which is how the
+        # manifest stores them (one array per coordinate), so the boxes are converted and copied once each.
+        columns = np.empty((4, table.num_rows), dtype=np.float32)
         for k, name in enumerate(_BOX_NAMES):
-            boxes[:, k] = to_numpy(table.column(name))
+            columns[k] = to_numpy(table.column(name))
+        boxes = columns.T
         integers = pa.types.is_integer(table.schema.field("x").type)  # integers cannot be NaN or infinite
-        bad_rows = [] if integers else np.flatnonzero(~np.isfinite(boxes).all(axis=1))
+        bad_rows = [] if integers else np.flatnonzero(~np.isfinite(columns).all(axis=0))
         ends = np.cumsum(counts)
         bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
         start = 0
