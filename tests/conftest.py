@@ -21,3 +21,14 @@ def shared_dir() -> Path:
     if not SHARED.is_dir():
         pytest.skip("../shared is not present")
     return SHARED
+
+
+def one_source_spec(tmp_path: Path, kind: str, root: Path, **keys: object) -> Path:
+    """`tmp_path/spec.toml` with one source of `kind` at `root`; extra keys as TOML values (JSON-compatible)."""
+    import json
+
+    lines = ['name = "t"', "[[sources]]", f'kind = "{kind}"', f'root = "{root}"']
+    lines += [f"{key} = {json.dumps(value)}" for key, value in keys.items()]
+    path = tmp_path / "spec.toml"
+    path.write_text("\n".join(lines) + "\n")
+    return path

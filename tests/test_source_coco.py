@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_source_spec
 from typer.testing import CliRunner
 
 from uoht_cli.app import app
@@ -39,11 +40,7 @@ def _write_coco(root: Path, images: dict | None = None, annotations: list[dict] 
 
 
 def _spec(tmp_path: Path, root: Path, **keys: object) -> Path:
-    lines = ['name = "t"', "[[sources]]", 'kind = "coco"', f'root = "{root}"']
-    lines += [f"{key} = {json.dumps(value)}" for key, value in keys.items()]
-    path = tmp_path / "spec.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return one_source_spec(tmp_path, "coco", root, **keys)
 
 
 def _edit_json(path: Path, edit) -> None:  # noqa: ANN001

@@ -1,9 +1,9 @@
 """FishExtend reader: `images/` + `annotations/<split>.json`, category id 0, underwater domain."""
 
-import json
 from pathlib import Path
 
 import numpy as np
+from conftest import one_source_spec
 from typer.testing import CliRunner
 
 from uoht_cli.app import app
@@ -26,11 +26,7 @@ def _write_fishextend(root: Path, split: str = "train") -> Path:
 
 
 def _spec(tmp_path: Path, root: Path, **keys: object) -> Path:
-    lines = ['name = "t"', "[[sources]]", 'kind = "fishextend"', f'root = "{root}"']
-    lines += [f"{key} = {json.dumps(value)}" for key, value in keys.items()]
-    path = tmp_path / "spec.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return one_source_spec(tmp_path, "fishextend", root, **keys)
 
 
 def _build(tmp_path: Path, root: Path, **keys: object) -> Manifest:

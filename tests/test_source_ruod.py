@@ -1,10 +1,10 @@
 """RUOD reader: the official and the UOSTrack layout, `ignore` handling, underwater domain."""
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_source_spec
 from typer.testing import CliRunner
 
 from uoht_cli.app import app
@@ -33,11 +33,7 @@ def _write_ruod(root: Path, layout: str, split: str = "train") -> Path:
 
 
 def _spec(tmp_path: Path, root: Path, **keys: object) -> Path:
-    lines = ['name = "t"', "[[sources]]", 'kind = "ruod"', f'root = "{root}"']
-    lines += [f"{key} = {json.dumps(value)}" for key, value in keys.items()]
-    path = tmp_path / "spec.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return one_source_spec(tmp_path, "ruod", root, **keys)
 
 
 def _build(tmp_path: Path, root: Path, **keys: object) -> Manifest:
