@@ -1,5 +1,7 @@
 """The `uoht` command line: one typer sub-command per pipeline stage, each defined in its own module."""
 
+from typing import Annotated
+
 import typer
 from rich.console import Console
 
@@ -8,6 +10,7 @@ from uoht_cli import eval as eval_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
 from uoht_cli import train as train_cli
+from uoht_data import __version__
 
 app = typer.Typer(
     name="uoht",
@@ -16,6 +19,19 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"uoht {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(version: Annotated[bool, typer.Option("--version", callback=_print_version, is_eager=True,
+                                                help="Print uoht's version and exit.")] = False) -> None:
+    """Build hybrid underwater/open-air tracking manifests, sample pairs, train OSTrack and evaluate it with MBPP."""
+
 
 # Explicit registration, one line per stage, in pipeline order (no plugin discovery).
 app.command("build-manifest")(build.build_manifest_command)
