@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from uoht_cli.app import app
 from uoht_data import load_manifest
+from uoht_data.demo.pipeline import MARKER, _clear_previous_demo
 
 
 @pytest.mark.slow
@@ -45,3 +46,18 @@ def test_demo_writes_every_artefact(tmp_path: Path) -> None:
     assert {"similar", "other"} <= set(scores["mbpp"]["subsets"]) and 0 <= scores["mbpp"]["auc"] <= 100
     report = (out / "report.md").read_text()
     assert "![balance](balance.png)" in report and f"{scores['mbpp']['auc']:.2f}" in report
+
+
+def test_rerun_clears_only_a_folder_an_earlier_demo_wrote(tmp_path: Path) -> None:
+    earlier = tmp_path / "demo"
+    (earlier / "run").mkdir(parents=True)
+    (earlier / MARKER).write_text("")
+    (earlier / "report.md").write_text("old")
+    _clear_previous_demo(earlier)
+    assert list(earlier.iterdir()) == []
+    user = tmp_path / "mine"
+    user.mkdir()
+    (user / "thesis.tex").write_text("keep")
+    with pytest.raises(RuntimeError, match="does not hold an earlier demo"):
+        _clear_previous_demo(user)
+    assert (user / "thesis.tex").read_text() == "keep"

@@ -5,6 +5,7 @@ the report quotes only numbers read back from the artefacts those commands wrote
 """
 
 import json
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -48,7 +49,9 @@ def _spec_text(name: str, data: DemoData, sources: Sequence[str]) -> str:
 def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Console) -> Path:
     """Run all stages into `config.out`; `invoke` runs one `uoht` command line and returns its exit code."""
     out = config.out.resolve()
+    _clear_previous_demo(out)
     out.mkdir(parents=True, exist_ok=True)
+    (out / MARKER).write_text("written by uoht demo; a rerun replaces this folder's contents\n", encoding="utf-8")
     log = StageLog()
 
     def stage(title: str, args: list[str]) -> None:
@@ -101,6 +104,20 @@ def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Co
     console.print(Rule("[bold]6. report"))
     console.print(f"wrote {report}")
     return report
+
+
+MARKER = ".uoht-demo"  # written first, so that a rerun (even after a failed run) may clear the folder
+
+
+def _clear_previous_demo(out: Path) -> None:
+    """Empty a folder an earlier demo wrote (it holds the marker), so the demo can be rerun into it; a non-empty
+    folder without the marker may be a user's and is refused."""
+    if not out.exists() or not any(out.iterdir()):
+        return
+    if not (out / MARKER).exists():
+        raise RuntimeError(f"{out} is not empty and does not hold an earlier demo; choose another --out")
+    for path in out.iterdir():
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
 
 
 def _load(path: Path) -> dict:
