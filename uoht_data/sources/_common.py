@@ -2,7 +2,6 @@
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
@@ -109,12 +108,6 @@ def _local_frame_index(counts: np.ndarray) -> np.ndarray:
     starts = np.repeat(np.cumsum(counts) - counts, counts)
     return np.arange(total, dtype=np.int64) - starts
 
-
-def inside_root(root: Path, relative: str) -> bool:
-    """True when `relative` names a path under `root` (no absolute path, no '..' escape)."""
-    if Path(relative).is_absolute():
-        return False
-    return (root / relative).resolve().is_relative_to(root.resolve())
 
 
 def escape_template(relative: str) -> str:
