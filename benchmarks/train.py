@@ -88,8 +88,9 @@ def build_manifest_dir(work: Path, videos: int = 6, frames: int = 60, images: in
 
 
 def timed_run(manifest: Path, run: Path, size: str, workers: int, samples: int, batch: int,
-              epochs: int) -> tuple[float, float, float]:
-    """(samples/s, data-wait fraction, mean step s) over the last epoch of a fresh run, CE at its 0.7 keep rate."""
+              epochs: int) -> tuple[float, float, float, float]:
+    """(samples/s, data-wait fraction, the same without the epoch's first step, mean step s) over the last epoch of
+    a fresh run, CE at its 0.7 keep rate. Workers start anew each epoch, so the first step also waits for them."""
     from uoht_data.tracker.train import read_metrics, train
     from uoht_data.tracker.train_config import TrainConfig
 
@@ -98,8 +99,9 @@ def timed_run(manifest: Path, run: Path, size: str, workers: int, samples: int, 
                       num_workers=workers, seed=0, ce_start_epoch=0, ce_warm_epochs=0), run)
     last = [r for r in read_metrics(run / "metrics.jsonl") if r["epoch"] == epochs]
     seconds = sum(r["step_time_s"] for r in last)
-    wait = sum(r["data_wait_fraction"] * r["step_time_s"] for r in last)
-    return len(last) * batch / seconds, wait / seconds, seconds / len(last)
+    waits = [r["data_wait_fraction"] * r["step_time_s"] for r in last]
+    steady = sum(waits[1:]) / sum(r["step_time_s"] for r in last[1:])
+    return len(last) * batch / seconds, sum(waits) / seconds, steady, seconds / len(last)
 
 
 def model_only(size: str, batch: int, steps: int, device: str) -> float:
@@ -185,24 +187,26 @@ def main() -> None:
         print(f"baseline  data pipeline alone, {workers} workers:                {rate:7.1f} samples/s")
     results = {}
     for workers in (0, 2):
-        rate, wait, step = timed_run(manifest, args.work / f"run-w{workers}", "tiny", workers, args.samples,
-                                     args.batch, args.epochs)
+        rate, wait, steady, step = timed_run(manifest, args.work / f"run-w{workers}", "tiny", workers, args.samples,
+                                             args.batch, args.epochs)
         results[workers] = rate
         goal = "  (goal < 10 %)" if workers == 2 else ""
         print(f"train     tiny, {workers} workers: {rate:7.1f} samples/s = {rate / ceiling:.2f} x model-alone, "
-              f"step {step * 1e3:.0f} ms, data wait {100 * wait:.1f} % of step time{goal}")
+              f"step {step * 1e3:.0f} ms, data wait {100 * wait:.1f} % of step time, {100 * steady:.1f} % after "
+              f"the epoch's first step (worker start){goal}")
     print(f"ratio     2 workers / 0 workers: {results[2] / results[0]:.2f} x")
     if cores <= 2:  # the workers and the main process's torch threads contend for the same cores
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
-        rate, wait, step = timed_run(manifest, args.work / "run-w2-t1", "tiny", 2, args.samples, args.batch,
-                                     args.epochs)
+        rate, wait, steady, step = timed_run(manifest, args.work / "run-w2-t1", "tiny", 2, args.samples,
+                                             args.batch, args.epochs)
         torch.set_num_threads(threads)
         print(f"train     tiny, 2 workers, 1 main thread: {rate:7.1f} samples/s = {rate / results[0]:.2f} x "
-              f"0 workers, data wait {100 * wait:.1f} %")
+              f"0 workers, data wait {100 * wait:.1f} % ({100 * steady:.1f} % after the first step)")
     if torch.cuda.is_available():
         ceiling = model_only("base", 32, steps=10, device="cuda")
-        rate, wait, step = timed_run(manifest, args.work / "run-base", "base", min(10, cores), 32 * 30, 32, 2)
+        rate, wait, steady, step = timed_run(manifest, args.work / "run-base", "base", min(10, cores), 32 * 30, 32,
+                                             2)
         print(f"GPU {torch.cuda.get_device_name()}: base, batch 32, bf16: model alone {ceiling:.1f} samples/s; "
               f"training {rate:.1f} samples/s, step {step * 1e3:.0f} ms, data wait {100 * wait:.1f} %")
     else:
