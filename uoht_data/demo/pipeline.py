@@ -173,7 +173,9 @@ def write_report(out: Path, log: StageLog) -> Path:
               "![pairs](pairs-ruod.png)", "", "## 4. Training (tiny OSTrack, CPU)", "",
               f"{train['epochs']} epochs, {train['steps']} steps, {train['samples_per_s']:.1f} samples/s, data wait "
               f"{100 * train['data_wait']:.1f} % of step time. Mean loss (focal + 2 GIoU + 5 L1) fell from "
-              f"{train['first_loss']:.3f} in the first epoch to {train['last_loss']:.3f} in the last.", "",
+              f"{train['first_loss']:.3f} in the first epoch to {train['last_loss']:.3f} in the last. The data, the "
+              "sample stream and the initialisation are seeded, but the budget is wall-clock time, so the number of "
+              "steps (and the scores below) depend on the machine's speed.", "",
               "Metrics: [metrics.jsonl](run/metrics.jsonl), checkpoint [last.pt](run/last.pt), resolved config "
               "[config.toml](run/config.toml).", "", "![loss](run/loss.png)", "",
               "## 5. Evaluation on the look-alike benchmark (UTB180 layout)", "",
