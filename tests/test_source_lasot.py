@@ -141,3 +141,14 @@ def test_real_lasot_annotations(tmp_path: Path, shared_dir: Path) -> None:
     classes = m.column("class_name")
     for cls in np.unique(classes):
         assert (test & (classes == cls)).sum() == 4 and (~test & (classes == cls)).sum() == 16
+
+
+def test_unreadable_first_image_drops_the_sequence(tmp_path: Path) -> None:
+    root = tmp_path / "LaSOT"
+    images = [np.full((24, 32, 3), 90, np.uint8) for _ in range(3)]
+    bad = write_lasot_sequence(root, "shark-1", _boxes(3), images=images)
+    (bad / "img" / "00000001.jpg").write_bytes(b"not a jpeg")
+    write_lasot_sequence(root, "shark-2", _boxes(3), images=images)
+    result = build_manifest(load_spec(_spec(tmp_path, root, verify=True)), tmp_path / "m")
+    assert [(r["sequence"], r["reason"]) for r in result.rejects.to_pylist()] == [("shark-1", "unreadable image")]
+    assert load_manifest(tmp_path / "m").column("sequence").tolist() == ["shark-2"]
