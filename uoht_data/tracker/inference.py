@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from uoht_data.mbpp import clip_box as clip_boxes
 from uoht_data.tracker.model import OSTrack, cal_bbox, centre_template_mask
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB, the statistics OSTrack's preprocessor normalises with
@@ -79,14 +80,9 @@ def map_box_back(
 
 
 def clip_box(box: Sequence[float], height: int, width: int, margin: float = 10.0) -> list[float]:
-    """Keep a box inside the image with at least `margin` px of it visible and each side >= `margin` (OSTrack)."""
-    x1, y1, w, h = (float(v) for v in box)
-    x2, y2 = x1 + w, y1 + h
-    x1 = min(max(0.0, x1), width - margin)
-    x2 = min(max(margin, x2), width)
-    y1 = min(max(0.0, y1), height - margin)
-    y2 = min(max(margin, y2), height)
-    return [x1, y1, max(margin, x2 - x1), max(margin, y2 - y1)]
+    """Keep a box inside the image with at least `margin` px of it visible and each side >= `margin` (OSTrack);
+    the one-box form of `uoht_data.mbpp.clip_box`, which MBPP's candidates go through too."""
+    return [float(v) for v in clip_boxes(np.asarray(box, dtype=np.float64), (width, height), margin)]
 
 
 def image_to_tensor(crop: np.ndarray, device: torch.device | str = "cpu") -> Tensor:
