@@ -108,7 +108,8 @@ def model_only(size: str, batch: int, steps: int, device: str) -> float:
     """samples/s of forward + backward + step on one fixed random batch (no data pipeline)."""
     import torch
 
-    from uoht_data.tracker.loss import centre_heatmap, tracking_loss
+    from uoht_data.pairs.target import centre_heatmap
+    from uoht_data.tracker.loss import tracking_loss
     from uoht_data.tracker.model import centre_template_mask, create_tracker
     from uoht_data.tracker.optim import OptimConfig, build_optimizer, clip_gradients
 
@@ -149,14 +150,14 @@ def data_only(manifest: Path, workers: int, samples: int, batch: int) -> float:
     from torch.utils.data import DataLoader
 
     from uoht_data.manifest.load import load_manifest
-    from uoht_data.pairs.dataset import PairDataset, collate_pairs
+    from uoht_data.pairs.dataset import PairDataset
     from uoht_data.sampling import HybridSampler
     from uoht_data.tracker.train import _init_worker
 
     m = load_manifest(manifest)
     sampler = HybridSampler(m, samples, seed=0)
     loader = DataLoader(PairDataset(m), batch_size=batch, sampler=sampler, num_workers=workers,
-                        collate_fn=collate_pairs, drop_last=True, persistent_workers=workers > 0,
+                        drop_last=True, persistent_workers=workers > 0,
                         worker_init_fn=_init_worker)
     for _ in loader:  # warm-up epoch: worker start, albumentations import
         pass

@@ -5,7 +5,10 @@ from pathlib import Path
 
 import pytest
 
+from uoht_data.workers import ensure_short_socket_dir
+
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+ensure_short_socket_dir()  # the tests' own DataLoaders (not only PairDataset's) under a long TMPDIR
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 

@@ -165,7 +165,8 @@ def test_cli_stats_balance_json_and_plot(manifest: Manifest, tmp_path: Path) -> 
     (["--weights", "sea=lots"], "bad weight 'sea=lots'"),
     (["--weights", "ruod=2"], "unknown source 'ruod'"),
     (["--group-by", "kind"], "--group-by 'kind'"),
-    (["--compare", "sea"], "bad weight 'sea'"),
+    (["--compare", "sea"], "--compare 'sea': no such manifest folder or spec file"),
+    (["--compare", "sea=x"], "bad weight 'sea=x'"),
 ])
 def test_cli_errors_are_one_line_exit_2(manifest: Manifest, args: list[str], message: str) -> None:
     result = CliRunner().invoke(app, ["stats", str(manifest.root), "--balance", *args], env={"COLUMNS": "300"})

@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from uoht_cli.app import app
 from uoht_data import load_manifest
 from uoht_data.demo.pipeline import MARKER, _clear_previous_demo
+from uoht_data.errors import UohtError
 
 
 @pytest.mark.slow
@@ -58,6 +59,6 @@ def test_rerun_clears_only_a_folder_an_earlier_demo_wrote(tmp_path: Path) -> Non
     user = tmp_path / "mine"
     user.mkdir()
     (user / "thesis.tex").write_text("keep")
-    with pytest.raises(RuntimeError, match="does not hold an earlier demo"):
+    with pytest.raises(UohtError, match="does not hold an earlier demo"):
         _clear_previous_demo(user)
     assert (user / "thesis.tex").read_text() == "keep"

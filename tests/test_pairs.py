@@ -22,7 +22,7 @@ from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.pairs.augment import draw_ostrack, draw_uoht
 from uoht_data.pairs.config import PairConfig
 from uoht_data.pairs.crop import CropWindow, padding_mask, reduction, transform_box, warp
-from uoht_data.pairs.dataset import PairDataset, causal_frames, collate_pairs
+from uoht_data.pairs.dataset import PairDataset, causal_frames
 from uoht_data.sampling import HybridSampler, SampleItem
 from uoht_data.spec import parse_spec
 
@@ -149,7 +149,7 @@ def test_uoht_search_box_lands_on_target_after_flip_rotation_and_crop(tmp_path, 
         ds = PairDataset(m, config)
         for seed in range(4):
             s = ds.sample(0, seed)
-            names = s["meta"]["augmentations"]
+            names = s["meta"]["augmentations"].split(",")
             assert ("hflip" in names) == bool(flip) and ("rotate" in names) == bool(rotate)
             box = _assert_box_on_target(s["search_box"], _rgb255(s["search"]))
             if not rotate:
@@ -194,7 +194,8 @@ def test_uoht_pairing_on_a_video_source_pairs_one_frame_with_itself(tmp_path):
     ds = PairDataset(m, PairConfig(uoht_hflip=1.0))
     for seed in range(5):
         s = ds.sample(0, seed)
-        assert s["meta"]["template_frame"] == s["meta"]["search_frame"] and "hflip" in s["meta"]["augmentations"]
+        assert s["meta"]["template_frame"] == s["meta"]["search_frame"]
+        assert "hflip" in s["meta"]["augmentations"].split(",")
         _assert_box_on_target(s["search_box"], _rgb255(s["search"]))
     ostrack = PairDataset(m, pairing={"lasot": "ostrack"}).sample(0, 0)["meta"]  # per-source override
     assert ostrack["search_frame"] > ostrack["template_frame"] and ostrack["pairing"] == "ostrack"
@@ -260,7 +261,7 @@ def test_applied_augmentations_are_reported_and_photometric_steps_act(tmp_path):
     plain = PairDataset(m, NO_AUGMENT).sample(0, 5)
     gray = PairDataset(m, PairConfig(uoht_grayscale=1, uoht_hflip=0, uoht_noise=0, uoht_blur=0,
                                      uoht_rotate=0)).sample(0, 5)
-    assert gray["meta"]["augmentations"] == ["grayscale"]
+    assert gray["meta"]["augmentations"] == "grayscale"
     rgb = gray["search"].numpy() * np.asarray(NO_AUGMENT.std)[:, None, None] + \
         np.asarray(NO_AUGMENT.mean)[:, None, None]
     assert np.abs(rgb[0] - rgb[1]).max() < 1.5 / 255 and np.abs(rgb[1] - rgb[2]).max() < 1.5 / 255
@@ -275,7 +276,7 @@ def test_applied_augmentations_are_reported_and_photometric_steps_act(tmp_path):
     assert torch.equal(blurred["search_box"], plain["search_box"])  # photometric steps leave the box alone
     everything = PairDataset(m, PairConfig(uoht_grayscale=1, uoht_hflip=1, uoht_noise=1, uoht_blur=1,
                                            uoht_rotate=1)).sample(0, 5)
-    assert everything["meta"]["augmentations"] == ["grayscale", "hflip", "noise", "blur", "rotate"]
+    assert everything["meta"]["augmentations"] == "grayscale,hflip,noise,blur,rotate"
 
 
 def test_albumentations_transforms_are_valid_in_strict_mode():
@@ -319,10 +320,12 @@ def _two_source_manifest(tmp_path: Path) -> Manifest:
 
 def _assert_same(a: dict, b: dict) -> None:
     for key in a:
-        if key == "meta":
-            assert a[key] == b[key]
-        else:
+        if isinstance(a[key], dict):
+            _assert_same(a[key], b[key])
+        elif isinstance(a[key], torch.Tensor):
             assert torch.equal(a[key], b[key]), key
+        else:
+            assert a[key] == b[key], key
 
 
 def test_sample_is_a_function_of_row_and_seed(tmp_path):
@@ -346,26 +349,27 @@ def test_batches_are_identical_for_0_and_2_workers(tmp_path):
     runs = []
     for workers in (0, 2):
         sampler = HybridSampler(m, num_samples=24, seed=3)
-        loader = DataLoader(ds, batch_size=6, sampler=sampler, num_workers=workers, collate_fn=collate_pairs)
+        loader = DataLoader(ds, batch_size=6, sampler=sampler, num_workers=workers)
         runs.append(list(loader))
     assert len(runs[0]) == len(runs[1]) == 4
     for a, b in zip(*runs, strict=True):
         _assert_same(a, b)
-    assert {meta["source"] for batch in runs[0] for meta in batch["meta"]} == {"lasot", "ruod"}
+    assert {source for batch in runs[0] for source in batch["meta"]["source"]} == {"lasot", "ruod"}
 
 
-def test_collate_keeps_meta_lists_of_different_lengths(tmp_path):
+def test_default_collate_batches_samples_whose_augmentations_and_redraws_differ(tmp_path):
     m = _two_source_manifest(tmp_path)
     ds = PairDataset(m)
     samples = [ds.sample(1, seed) for seed in range(40)]
-    lengths = {len(s["meta"]["augmentations"]) for s in samples}
-    assert len(lengths) > 1
-    with pytest.raises(RuntimeError):
-        default_collate(samples)
-    batch = collate_pairs(samples)
+    assert len({s["meta"]["augmentations"].count(",") for s in samples}) > 1
+    batch = default_collate(samples)
     assert batch["search"].shape == (40, 3, 256, 256) and batch["heatmap"].shape == (40, 16, 16)
     assert batch["template_mask"].dtype == torch.bool
-    assert [b["augmentations"] for b in batch["meta"]] == [s["meta"]["augmentations"] for s in samples]
+    assert batch["meta"]["augmentations"] == [s["meta"]["augmentations"] for s in samples]
+    assert batch["meta"]["num_redraws"].tolist() == [s["meta"]["num_redraws"] for s in samples]
+    # the brief's interface: no collate_fn, a sampler, worker processes
+    loader = DataLoader(ds, batch_size=8, sampler=HybridSampler(m, num_samples=16, seed=0), num_workers=2)
+    assert [len(b["meta"]["source"]) for b in loader] == [8, 8]
 
 
 def test_heatmap_peaks_at_the_search_box_centre(tmp_path):
@@ -387,12 +391,13 @@ def test_degenerate_draws_are_redrawn_and_counted(tmp_path):
     ds = PairDataset(m)
     samples = [ds.sample(0, seed) for seed in range(60)]
     assert all(s["meta"]["template_frame"] >= 10 and s["meta"]["search_frame"] >= 10 for s in samples)
-    reasons = Counter(r for s in samples for r in s["meta"]["redraws"])
+    reasons = Counter(r for s in samples for r in s["meta"]["redraws"].split(",") if r)
     assert reasons["template_all_padding"] > 0
     assert ds.stats == reasons  # stats and per-sample meta agree
     ruod_bad = m.find("ruod", m.column("sequence")[1])
     s = ds.sample(ruod_bad, 0)  # its one box is off the image: another RUOD row is taken
-    assert s["meta"]["source"] == "ruod" and s["meta"]["row"] == 2 and "sequence_redrawn" in s["meta"]["redraws"]
+    assert s["meta"]["source"] == "ruod" and s["meta"]["row"] == 2
+    assert "sequence_redrawn" in s["meta"]["redraws"].split(",")
     assert ds.stats["sequence_redrawn"] == 1 and ds.stats["template_all_padding"] >= reasons["template_all_padding"]
 
 

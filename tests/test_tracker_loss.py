@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from uoht_data.tracker.loss import centre_heatmap, focal_loss, gaussian_radius, giou_loss, tracking_loss
+from uoht_data.pairs.target import centre_heatmap, gaussian_radius
+from uoht_data.tracker.loss import focal_loss, giou_loss, tracking_loss
 from uoht_data.tracker.model import ce_keep_rate, centre_template_mask, create_tracker
 from uoht_data.tracker.optim import (
     OptimConfig,

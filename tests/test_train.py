@@ -218,7 +218,7 @@ def test_config_toml_round_trip_and_errors(tmp_path: Path) -> None:
     assert config_from_table({"manifest": "m", "train": {"lr": 1}}, path, epochs=7).optim().epochs == 7
     assert config_from_table({"manifest": "m"}, path).manifest == str(tmp_path / "m")  # relative to the file
     for raw, message in (({"manifest": "m", "train": {"epoch": 3}}, "unknown key 'epoch' in \\[train\\]"),
-                         ({"manifest": "m", "optim": {}}, "unknown key 'optim' at the top level"),
+                         ({"manifest": "m", "optim": {}}, "unknown table \\[optim\\] at the top level"),
                          ({"manifest": "m", "train": {"batch_size": "8"}}, "train.batch_size' must be int"),
                          ({"manifest": "m", "model": {"size": "huge"}}, "size = 'huge'"),
                          ({"model": {"size": "tiny"}}, "no manifest")):

@@ -16,7 +16,7 @@ from uoht_data._toml import read_toml
 from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError, SpecError
 from uoht_data.manifest.load import Manifest, load_manifest
-from uoht_data.sampling import Eligibility, GroupBy, build_index, column_codes, group_codes, int_column
+from uoht_data.sampling import NO_CLASS, Eligibility, GroupBy, build_index, column_codes, group_codes, int_column
 
 TOP_CLASSES = 10  # classes listed per domain in the report
 _WEIGHT_TOKEN = re.compile(r"\s*([^=,\s][^=,]*?)\s*=\s*([^=,\s]+)\s*")  # NAME=NUMBER; class names may hold spaces
@@ -80,14 +80,18 @@ def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, 
     seqs, elig, uw = per_source(everything), per_source(eligible), per_source(under)
     frame_sum, visible_sum = per_source(everything, frames), per_source(everything, visible)
     share, uw_share = per_source(everything, prob), per_source(under, prob)
-    pairs = np.unique(source_codes * (len(class_names) + 1) + class_codes)
+    unlabelled = class_codes == class_names.index(NO_CLASS) if NO_CLASS in class_names else no_rows
+    labelled = ~unlabelled
+    pairs = np.unique(source_codes[labelled] * (len(class_names) + 1) + class_codes[labelled])
     classes_per_source = np.bincount(pairs // (len(class_names) + 1), minlength=len(source_names))
+    unlabelled_per_source = per_source(unlabelled)
     weight_of = dict(zip(index.names, index.weights.tolist(), strict=True)) if group_by == "source" else {}
     sources = {}
     for i, name in enumerate(source_names):
         sources[name] = {
             "kind": manifest.info["sources"][name]["kind"], "sequences": int(seqs[i]), "eligible": int(elig[i]),
             "frames": int(frame_sum[i]), "visible_frames": int(visible_sum[i]), "classes": int(classes_per_source[i]),
+            "unlabelled_sequences": int(unlabelled_per_source[i]),
             "underwater_sequences": int(uw[i]),
             "weight": weight_of.get(name, 0.0) if group_by == "source" else None,
             "sample_share": float(share[i]),
@@ -98,7 +102,8 @@ def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, 
         mask = domain_of.get(domain, no_rows)
         domains[domain] = {"sequences": int(mask.sum()), "eligible": int((mask & eligible).sum()),
                            "frames": int(frames[mask].sum()), "sample_share": float(prob[mask].sum())}
-    classes = {domain: _class_balance(prob, domain_of.get(domain, no_rows), class_codes, class_names, top)
+    classes = {domain: _class_balance(prob, domain_of.get(domain, no_rows) & labelled, class_codes, class_names, top)
+               | {"unlabelled_share": float(prob[domain_of.get(domain, no_rows) & unlabelled].sum())}
                for domain in DOMAINS}
     ratio = _ratio(domains["open-air"]["sample_share"], domains["underwater"]["sample_share"])
     summary = {"manifest": str(manifest.root), "name": manifest.name, "group_by": group_by,
@@ -109,7 +114,8 @@ def balance_report(manifest: Manifest, weights: dict[str, float] | None = None, 
 
 
 def _class_balance(prob: np.ndarray, mask: np.ndarray, codes: np.ndarray, names: list[str], top: int) -> dict:
-    """Class shares within one domain: count, effective number exp(H), max/min ratio and the top classes."""
+    """Class shares of the labelled rows in `mask` (one domain): count, effective number exp(H), max/min ratio and
+    the top classes; unlabelled rows are not a class and are left out of `mask` by the caller."""
     shares = np.bincount(codes[mask], weights=prob[mask], minlength=len(names))
     total = shares.sum()
     drawn = np.flatnonzero(shares > 0)
@@ -130,11 +136,18 @@ def _ratio(open_air: float, underwater: float) -> float | None:
     return open_air / underwater if underwater > 0 else None
 
 
+def _ratio_text(ratio: float | None) -> str:
+    """`open-air : underwater = X : 1`, rounded the same way in the table, the headline and the plot."""
+    if ratio is None:
+        return "open-air : underwater = 1 : 0"
+    text = f"{ratio:.1f}" if ratio >= 1 else f"{ratio:.2g}"
+    return f"open-air : underwater = {text} : 1"
+
+
 def _headline(ratio: float | None) -> str:
     if ratio is None:
-        return "open-air : underwater = 1 : 0 (expected per epoch; no underwater draws)"
-    text = f"{ratio:.1f}" if ratio >= 1 else f"{ratio:.2g}"
-    return f"open-air : underwater = {text} : 1 (expected per epoch)"
+        return f"{_ratio_text(ratio)} (expected per epoch; no underwater draws)"
+    return f"{_ratio_text(ratio)} (expected per epoch)"
 
 
 def headline(report: dict) -> str:
@@ -152,6 +165,8 @@ def recipe_for(manifest: Manifest, other: str, group_by: GroupBy = "source",
     listed in the notes. Roots are not read, so recipes with unset ${VAR} paths compare fine.
     """
     path = Path(other)
+    if "=" not in other and not path.exists():
+        raise SamplingError(f"--compare {other!r}: no such manifest folder or spec file (or give NAME=W,...)")
     if path.is_dir():
         other_manifest = load_manifest(path)
         return Recipe(other_manifest.name, balance_report(other_manifest, None, group_by, eligibility, top))
@@ -204,15 +219,16 @@ def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:
         y = np.arange(len(names))
         ax.barh(y, total - under, color=_OPEN_AIR_COLOUR, label="open-air")
         ax.barh(y, under, left=total - under, color=_UNDERWATER_COLOUR, label="underwater")
-        for row, (t, u) in enumerate(zip(total, under, strict=True)):
-            label = f"{t:.1f}%" + (f" ({u:.1f}% uw)" if u > 0 else "")
-            ax.text(t, row, " " + label, va="center", fontsize=8)
+        for row, name in enumerate(names):
+            # the table's basis: a source's share of the epoch, then the underwater part of that source's draws
+            uw_of_own = sources.get(name, {}).get("underwater_share", 0.0)
+            label = f"{total[row]:.1f}%" + (f" ({100 * uw_of_own:.0f}% of it uw)" if uw_of_own > 0 else "")
+            ax.text(total[row], row, " " + label, va="center", fontsize=8)
         ax.set_yticks(y, names)
         ax.set_xlim(0, widest * 1.6)  # room for the labels right of the bars
         ax.set_xlabel("share of an epoch's samples (%)")
-        ratio = recipe.report["summary"]["open_air_per_underwater"]
-        ratio_text = "no underwater" if ratio is None else f"open-air : underwater = {ratio:.1f} : 1"
-        ax.set_title(f"{recipe.label}\n{ratio_text}", fontsize=10)
+        ax.set_title(f"{recipe.label}\n{_ratio_text(recipe.report['summary']['open_air_per_underwater'])}",
+                     fontsize=10)
     axes[0].invert_yaxis()  # first source on top; the axes share y, so invert once
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8)

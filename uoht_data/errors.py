@@ -17,6 +17,10 @@ class UohtError(Exception):
         return f"{where}: {self.message}" if where else self.message
 
 
+class CheckFailed(UohtError):
+    """The input was readable but a check the user asked for failed (rejects under `--strict`): exit code 1."""
+
+
 class SpecError(UohtError):
     """A manifest spec (TOML) is invalid: unknown key or kind, duplicate name, missing root, bad value."""
 

@@ -25,7 +25,7 @@ from uoht_data.manifest.load import Manifest
 
 GroupBy = Literal["source", "domain", "class"]
 GROUP_COLUMNS: dict[str, str] = {"source": "source", "domain": "domain", "class": "class_name"}
-NO_CLASS = "(no class)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
+NO_CLASS = "(unlabelled)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
 STATE_VERSION = 1
 DRAW_CHUNK = 1 << 18  # draws per vectorised chunk: 256k x 8 B temporaries fit in L2/L3
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # splitmix64 increment and mixing constants (Steele et al. 2014)

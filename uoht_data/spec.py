@@ -118,9 +118,11 @@ def parse_spec(raw: dict[str, object], path: Path, check_roots: bool = True) -> 
 
 
 def _check_keys(table: dict[str, object], allowed: tuple[str, ...], path: Path, where: str) -> None:
-    for key in table:
+    for key, value in table.items():
         if key not in allowed:
-            raise SpecError(f"unknown key {key!r} in {where}; allowed: {', '.join(allowed)}", path)
+            what = f"table [{key}]" if isinstance(value, dict) else f"key {key!r}"  # as the user wrote it
+            shown = ("[[sources]]" if name == "sources" else name for name in allowed)
+            raise SpecError(f"unknown {what} in {where}; allowed: {', '.join(shown)}", path)
 
 
 def _parse_source(entry: dict[str, object], index: int, path: Path, check_roots: bool) -> SourceSpec:

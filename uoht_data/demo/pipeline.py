@@ -11,10 +11,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from rich.console import Console
-from rich.rule import Rule
-
 from uoht_data.demo.data import DemoData, write_demo_data
+from uoht_data.errors import CheckFailed, UohtError
 
 OSTRACK_SOURCES = ("lasot", "got10k", "coco")  # the demo's stand-ins for OSTrack's open-air mix
 UNDERWATER_SOURCE = "ruod"
@@ -46,8 +44,9 @@ def _spec_text(name: str, data: DemoData, sources: Sequence[str]) -> str:
     return f'name = "{name}"\nseed = 0\n{body}'
 
 
-def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Console) -> Path:
-    """Run all stages into `config.out`; `invoke` runs one `uoht` command line and returns its exit code."""
+def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], say: Callable[[str], None]) -> Path:
+    """Run all stages into `config.out`; `invoke` runs one `uoht` command line and returns its exit code, `say`
+    prints a progress line."""
     out = config.out.resolve()
     _clear_previous_demo(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -55,20 +54,20 @@ def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Co
     log = StageLog()
 
     def stage(title: str, args: list[str]) -> None:
-        console.print(Rule(f"[bold]{title}"))
-        console.print(f"$ uoht {' '.join(args)}", style="dim", highlight=False)
+        say(f"== {title}")
+        say(f"$ uoht {' '.join(args)}")
         start = time.perf_counter()
         code = invoke(args)
         log.seconds[title] = log.seconds.get(title, 0.0) + time.perf_counter() - start
         if code != 0:
-            raise RuntimeError(f"demo stage '{title}' failed: uoht {' '.join(args)} exited with {code}")
+            raise CheckFailed(f"demo stage '{title}' failed: uoht {' '.join(args)} exited with {code}")
 
-    console.print(Rule("[bold]1. synthetic datasets"))
+    say("== 1. synthetic datasets")
     start = time.perf_counter()
     data = write_demo_data(out / "data", seed=config.seed)
     log.seconds["1. synthetic datasets"] = time.perf_counter() - start
-    console.print(f"wrote LaSOT-, GOT-10k-, COCO- and RUOD-layout sets and a UTB180-layout look-alike benchmark "
-                  f"under {out / 'data'}")
+    say(f"wrote LaSOT-, GOT-10k-, COCO- and RUOD-layout sets and a UTB180-layout look-alike benchmark "
+        f"under {out / 'data'}")
 
     specs = out / "specs"
     specs.mkdir(exist_ok=True)
@@ -100,10 +99,8 @@ def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], console: Co
     stage("5. evaluation", ["score", "--benchmark", str(bench / "benchmark.json"), "--root", str(bench),
                             "--results", str(out / "results" / "no-mbpp"), "--results", str(out / "results" / "mbpp"),
                             "--json", str(out / "scores.json"), "--plot", str(out / "curves.png")])
-    report = write_report(out, log)
-    console.print(Rule("[bold]6. report"))
-    console.print(f"wrote {report}")
-    return report
+    say("== 6. report")
+    return write_report(out, log)
 
 
 MARKER = ".uoht-demo"  # written first, so that a rerun (even after a failed run) may clear the folder
@@ -115,7 +112,8 @@ def _clear_previous_demo(out: Path) -> None:
     if not out.exists() or not any(out.iterdir()):
         return
     if not (out / MARKER).exists():
-        raise RuntimeError(f"{out} is not empty and does not hold an earlier demo; choose another --out")
+        raise UohtError(f"folder is not empty and does not hold an earlier demo ({MARKER} missing); "
+                        "choose another --out", out)
     for path in out.iterdir():
         shutil.rmtree(path) if path.is_dir() else path.unlink()
 

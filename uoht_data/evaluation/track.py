@@ -22,6 +22,7 @@ import torch
 
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import Benchmark, BenchmarkSequence
+from uoht_data.images import read_image
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates
 from uoht_data.tracker.inference import Tracker, TrackingParams
 from uoht_data.tracker.model import OSTrack
@@ -115,7 +116,7 @@ def track_frame(
 
 def read_frame(path: Path, sequence: str) -> np.ndarray:
     """An RGB uint8 frame; BenchmarkError naming the sequence and file when it cannot be decoded."""
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = read_image(path)
     if image is None:
         raise BenchmarkError(f"sequence {sequence}: cannot read frame image", path)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)

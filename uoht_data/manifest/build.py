@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 
 from uoht_data import __version__
 from uoht_data.domain import assign_domains, read_overrides
-from uoht_data.errors import ManifestError, UohtError
+from uoht_data.errors import CheckFailed, ManifestError
 from uoht_data.manifest import schema
 from uoht_data.sources import READERS, Reject, ScanOptions, SourceScan
 from uoht_data.spec import SourceSpec, Spec
@@ -43,7 +43,7 @@ class BuildResult:
     rejects: pa.Table
 
 
-class StrictBuildError(UohtError):
+class StrictBuildError(CheckFailed):
     """`--strict` build with at least one reject: nothing was written."""
 
     def __init__(self, rejects: pa.Table, spec_path: Path | None) -> None:

@@ -2,5 +2,6 @@
 
 config.py: `PairConfig` (defaults cited from OSTrack and the paper); crop.py: the jittered crop as one affine warp,
 with its box and padding-mask transforms; augment.py: both recipes' augmentation draws and the albumentations
-photometric steps; dataset.py: `PairDataset` and `collate_pairs`; preview.py: a contact sheet of pairs.
+photometric steps; dataset.py: `PairDataset`; target.py: the centre heat-map target; preview.py: a contact
+sheet of pairs.
 """

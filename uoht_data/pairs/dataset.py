@@ -10,8 +10,9 @@ Pairing per source (the spec's `pairing`, see `uoht_data.spec.DEFAULT_PAIRING`):
 
 A draw whose crop is empty (side < 1 px), all padding, or whose search box centre leaves the crop is redrawn
 (new frames, jitter and augmentations from the same generator); each redraw is counted by reason in `stats` and
-listed in the sample's `meta["redraws"]`. After `max_redraws` failed draws another row of the same source is
-taken (so a source's share is kept); after `max_sequence_redraws` rows the sample fails with a `ManifestError`.
+listed in the sample's `meta["redraws"]` (comma-joined; `meta["num_redraws"]` counts them). After `max_redraws`
+failed draws another row of the same source is taken (so a source's share is kept); after `max_sequence_redraws`
+rows the sample fails with a `ManifestError`.
 Unreadable images raise `SourceError`: they are data errors, never silently redrawn.
 """
 
@@ -25,21 +26,20 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import Dataset, default_collate
+from torch.utils.data import Dataset
 
 from uoht_data.errors import ManifestError, SourceError
+from uoht_data.images import read_image
 from uoht_data.manifest.load import Manifest
 from uoht_data.pairs.augment import OstrackDraw, Photometric, UohtDraw, draw_ostrack, draw_uoht
 from uoht_data.pairs.config import PAIRINGS, PairConfig
 from uoht_data.pairs.crop import CropWindow, jittered_window, padding_mask, reduction, transform_box, warp
-from uoht_data.tracker.loss import centre_heatmap
+from uoht_data.pairs.target import centre_heatmap
+from uoht_data.workers import ensure_short_socket_dir
 
 _REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
                   8: cv2.IMREAD_REDUCED_COLOR_8}
 _JPEG_SUFFIXES = (".jpg", ".jpeg", ".JPG", ".JPEG")  # libjpeg scales in the DCT: reduced decode is a real saving
-TENSOR_KEYS = ("template", "search", "template_box", "search_box", "template_mask", "search_mask", "heatmap")
-
-
 class Item(Protocol):
     """What `__getitem__` accepts besides a plain row index: `HybridSampler`'s `SampleItem(index, seed)`."""
 
@@ -55,13 +55,14 @@ class PairDataset(Dataset):
     `template_mask`, `search_mask` bool padding masks at crop resolution (True = outside the image; these are not
     OSTrack's candidate-elimination template mask); `heatmap` (16, 16) OSTrack's Gaussian centre target of
     `search_box`; `meta`: source, sequence, row, pairing, template_frame, search_frame (0-based), `augmentations`
-    (names applied) and `redraws` (reasons). Batch with `collate_pairs` (`meta` stays a list of dicts).
+    (names applied, comma-joined: "grayscale,hflip"), `num_redraws` and `redraws` (reasons, comma-joined). Every
+    value is a tensor, number or string, so PyTorch's `default_collate` batches samples as they are.
 
     `__getitem__` takes a `SampleItem` (its seed is used, so the same sampler seed and epoch give the same batches
     for any num_workers) or a plain row index, then seeded from (dataset `seed`, row): the same row gives the
     same sample every time, so prefer `SampleItem`s. `stats` counts redraws by reason (and, not a redraw,
     "single_visible_frame": a video row paired its one visible frame with itself) in this process only; each
-    DataLoader worker has its own copy, so aggregate `meta["redraws"]` of the batches for a whole run.
+    DataLoader worker has its own copy, so aggregate the batches' `meta["num_redraws"]` for a whole run.
     """
 
     def __init__(self, manifest: Manifest, config: PairConfig = PairConfig(), seed: int = 0,  # noqa: B008 - frozen
@@ -74,6 +75,7 @@ class PairDataset(Dataset):
             if value not in PAIRINGS:
                 raise ValueError(f"pairing of source {source!r} is {value!r}; allowed: {', '.join(PAIRINGS)}")
         self.stats: Counter[str] = Counter()
+        ensure_short_socket_dir()  # its DataLoader workers' sockets must fit AF_UNIX, whatever TMPDIR is
         scale = 255.0 * np.asarray(config.std, dtype=np.float32)
         self._mean255 = 255.0 * np.asarray(config.mean, dtype=np.float32)
         self._inv_std255 = 1.0 / scale
@@ -112,7 +114,7 @@ class PairDataset(Dataset):
             for _ in range(self.config.max_redraws):
                 result = self._draw(row, rng, cache)
                 if not isinstance(result, str):
-                    result["meta"]["redraws"] = redraws
+                    result["meta"] |= {"num_redraws": len(redraws), "redraws": ",".join(redraws)}
                     return result
                 self.stats[result] += 1
                 redraws.append(result)
@@ -181,7 +183,7 @@ class PairDataset(Dataset):
             "search_mask": torch.from_numpy(search_mask),
             "heatmap": torch.from_numpy(centre_heatmap(search_box, feat_sz=cfg.feat_size)),
             "meta": {"source": source, "sequence": m.column("sequence")[row], "row": row, "pairing": pairing,
-                     "template_frame": t, "search_frame": s, "augmentations": draw.names()},
+                     "template_frame": t, "search_frame": s, "augmentations": ",".join(draw.names())},
         }
 
     def _frames(self, row: int, pairing: str, visible: np.ndarray, rng: np.random.Generator) -> tuple[int, int] | str:
@@ -238,20 +240,10 @@ def causal_frames(shown: np.ndarray, num_frames: int, max_gap: int, gap_increase
 
 def _read(path: Path, reduce: int) -> np.ndarray:
     """BGR uint8 image decoded at 1/`reduce` of its size."""
-    image = cv2.imread(str(path), _REDUCED_FLAGS[reduce])
+    image = read_image(path, _REDUCED_FLAGS[reduce])
     if image is None:
         raise SourceError("cannot read image", path)
     return image
 
 
-def collate_pairs(samples: list[dict[str, Any]]) -> dict[str, Any]:
-    """Batch samples: tensors stacked by `default_collate`; `meta` kept as a list of per-sample dicts.
-
-    (`default_collate` would fail on the `augmentations` lists, whose lengths differ between samples.)
-    """
-    batch = default_collate([{key: s[key] for key in TENSOR_KEYS} for s in samples])
-    batch["meta"] = [s["meta"] for s in samples]
-    return batch
-
-
-__all__ = ["PairDataset", "causal_frames", "collate_pairs"]
+__all__ = ["PairDataset", "causal_frames"]

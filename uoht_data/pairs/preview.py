@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import torch
 
-from uoht_data.errors import ManifestError
+from uoht_data.errors import ManifestError, UohtError
 from uoht_data.manifest.load import Manifest
 from uoht_data.pairs.config import PairConfig
 from uoht_data.pairs.dataset import PairDataset
@@ -57,7 +57,7 @@ def contact_sheet(samples: list[dict[str, Any]], config: PairConfig, columns: in
         frames = (f"frame {meta['template_frame']}" if meta["template_frame"] == meta["search_frame"]
                   else f"frames {meta['template_frame']} -> {meta['search_frame']}")
         lines = (f"{meta['source']}/{meta['sequence']} {frames} ({meta['pairing']})",
-                 ", ".join(meta["augmentations"]) or "no augmentation")
+                 meta["augmentations"].replace(",", ", ") or "no augmentation")
         for i, line in enumerate(lines):
             cv2.putText(sheet, _fit(line, cell_w), (x0, y0 + max(t, s) + (i + 1) * _TEXT_LINE), _FONT, _FONT_SCALE,
                         (235, 235, 235), 1, cv2.LINE_AA)
@@ -81,13 +81,18 @@ def preview_rows(manifest: Manifest, n: int, source: str | None, rng: np.random.
 
 def preview_pairs(manifest: Manifest, out: str | Path, n: int = 32, source: str | None = None, seed: int = 0,
                   config: PairConfig = PairConfig(), columns: int = 4) -> list[dict[str, Any]]:  # noqa: B008
-    """Draw `n` pairs (seeded) and write their contact sheet as a PNG at `out`; returns the samples' meta."""
+    """Draw `n` pairs (seeded) and write their contact sheet as an image at `out` (.png, .jpg, ... as OpenCV
+    writes them); returns the samples' meta. An unwritable path is a `UohtError` before any pair is drawn."""
+    out = Path(out)
+    if out.is_dir():
+        raise UohtError("is a folder; the contact sheet needs an image file path such as sheet.png", out)
+    if not cv2.haveImageWriter(str(out)):
+        raise UohtError(f"OpenCV cannot write {out.suffix or 'suffix-less'!r} images; use .png or .jpg", out)
     rng = np.random.default_rng(seed)
     dataset = PairDataset(manifest, config)
     rows = preview_rows(manifest, n, source, rng)
     samples = [dataset.sample(row, int(item_seed)) for row, item_seed in zip(rows, rng.integers(2**63, size=n),
                                                                             strict=True)]
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out), contact_sheet(samples, config, columns=min(columns, max(n, 1)))):
         raise OSError(f"could not write {out}")

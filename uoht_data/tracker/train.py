@@ -35,7 +35,7 @@ from torch.utils.data import DataLoader
 from uoht_data.errors import TrainError
 from uoht_data.manifest.load import load_manifest
 from uoht_data.pairs.config import PairConfig
-from uoht_data.pairs.dataset import PairDataset, collate_pairs
+from uoht_data.pairs.dataset import PairDataset
 from uoht_data.sampling import HybridSampler
 from uoht_data.tracker.checkpoint import (
     config_from_checkpoint,
@@ -277,7 +277,6 @@ def _build_loader(dataset: PairDataset, sampler: HybridSampler, config: TrainCon
         batch_size=config.batch_size,
         sampler=sampler,
         num_workers=config.num_workers,
-        collate_fn=collate_pairs,
         pin_memory=cuda,
         drop_last=True,  # OSTrack's training loader drops the last partial batch
         # Workers are forked per epoch, so none outlives an epoch or `train`; forking is cheap next to an epoch's
@@ -443,7 +442,7 @@ class _Run:
         self.step += 1
         # Losses, samples per source and the stop flag travel in one collective: every rank logs the same numbers
         # and stops at the same step.
-        drawn = [m["source"] for m in batch["meta"]]
+        drawn = list(batch["meta"]["source"])
         counts = [float(drawn.count(name)) for name in self.source_names]
         tail = torch.tensor([*counts, float(stop_requested)], device=device)
         shared = torch.cat([torch.stack([losses[k].detach().float() for k in LOSS_KEYS]), tail])
@@ -527,7 +526,7 @@ class _Run:
             record = {"epoch": self.epoch, "step": self.step, "batch": self.batches_done, **losses,
                       "keep_rate": keep_rate, "samples_per_s": config.batch_size * world / step_time,
                       "data_wait_fraction": (ready - last) / step_time, "step_time_s": step_time,
-                      "redraws": sum(len(m["redraws"]) for m in batch["meta"]), "time": time.time()}
+                      "redraws": int(batch["meta"]["num_redraws"].sum()), "time": time.time()}
             last = now
             if metrics is not None:
                 metrics.write(record)

@@ -158,7 +158,8 @@ def config_from_table(raw: Mapping[str, object], path: Path, **overrides: object
             values[key] = coerce_field(key, entry, path)
         else:
             allowed = ", ".join([*SECTIONS[""], *(f"[{s}]" for s in SECTIONS if s)])
-            raise TrainError(f"unknown key {key!r} at the top level; allowed: {allowed}", path)
+            what = f"table [{key}]" if isinstance(entry, Mapping) else f"key {key!r}"  # as the user wrote it
+            raise TrainError(f"unknown {what} at the top level; allowed: {allowed}", path)
     for name in ("manifest", "init_checkpoint", "pretrained_backbone"):
         if isinstance(values.get(name), str) and values[name]:
             values[name] = str((path.parent / Path(str(values[name])).expanduser()).resolve())

@@ -5,12 +5,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
-from uoht_data.errors import UohtError
+from uoht_cli.output import exit_codes, out_file, output, table
 from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.evaluation.score import NORM_PRECISION_THRESHOLDS, SUCCESS_THRESHOLDS, ScoreReport, score_results
+
+_PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
 
 
 def score_command(
@@ -19,7 +20,8 @@ def score_command(
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
     results: Annotated[list[Path], typer.Option(help="Folder of <sequence>.txt results; repeat to compare several.")],
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
-    plot: Annotated[Path | None, typer.Option(help="Write success and normalised-precision curves (PNG).")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Write success and normalised-precision curves "
+                                                   "(.png, .pdf or .svg).")] = None,
     exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size, instead of "
                                                        "OSTrack's convention (they stay in).")] = False,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
@@ -31,46 +33,43 @@ def score_command(
     All folders are scored on the same sequences, side by side per subset (all, similar, other, attributes).
     A missing sequence or result file, or a malformed line, is one error line naming it (exit 2).
     """
-    console = Console()
-    errors = Console(stderr=True, soft_wrap=True)  # one line per message, however long
+    console = output()
     names = None if sequences is None else [n.strip() for n in sequences.split(",") if n.strip()]
-    try:
+    with exit_codes(console):
+        if json_out is not None:
+            out_file(json_out, (".json",), "--json")
+        if plot is not None:
+            out_file(plot, _PLOT_SUFFIXES, "--plot")
         bench = load_benchmark(benchmark)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
-    except UohtError as exc:
-        errors.print(f"[red]error:[/] {exc}", highlight=False)
-        raise typer.Exit(2) from None
     for warning in report.warnings:
-        errors.print(f"[yellow]warning:[/] {warning}", highlight=False)
+        console.warn(warning)
     if report.skipped:
-        errors.print(f"[yellow]skipped {len(report.skipped)} missing sequence(s):[/] {', '.join(report.skipped)}",
-                     highlight=False)
-    console.print(_table(report))
+        console.warn(f"skipped {len(report.skipped)} missing sequence(s): {', '.join(report.skipped)}")
+    console.show(_table(report))
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(json.dumps(report.to_json(), indent=1), encoding="utf-8")
+        console.wrote(json_out, "scores (JSON)")
     if plot is not None:
         _plot(report, plot)
+        console.wrote(plot, "success and normalised-precision curves")
 
 
 def _table(report: ScoreReport) -> Table:
-    """Subsets as rows; AUC, normalised precision and precision of each result folder side by side."""
-    table = Table(title=f"{report.benchmark.name}: one-pass evaluation (%)")
-    table.add_column("subset")
-    table.add_column("seqs", justify="right")
-    for label in report.labels:
-        for metric in ("AUC", "nP@0.2", "P@20"):
-            table.add_column(f"{label}\n{metric}", justify="right")
+    """One row per subset and result folder (runs of a subset side by side), AUC, nP@0.2 and P@20 as columns:
+    narrow enough for 80 columns however many folders, and each run named in full."""
+    grid = table(f"{report.benchmark.name}: one-pass evaluation (%)", ("subset", "run", "seqs", "AUC", "nP@0.2",
+                                                                        "P@20"), ("subset", "run"))
     for subset, members in report.benchmark.subsets.items():
         parts = [scores.subset(members) for scores in report.scores]
         if not parts[0].names:
             continue
-        cells = []
-        for part in parts:
+        for k, (label, part) in enumerate(zip(report.labels, parts, strict=True)):
             summary = part.summary()
-            cells += [f"{summary['auc']:.2f}", f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}"]
-        table.add_row(subset, str(len(parts[0].names)), *cells)
-    return table
+            grid.add_row(subset if k == 0 else "", label, str(len(part.names)), f"{summary['auc']:.2f}",
+                         f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
+                         end_section=k == len(parts) - 1)
+    return grid
 
 
 def _plot(report: ScoreReport, path: Path) -> None:
@@ -95,6 +94,5 @@ def _plot(report: ScoreReport, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.legend(loc="lower left" if ax is ax_success else "lower right", fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -4,8 +4,8 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
+from uoht_cli.output import exit_codes, output
 from uoht_data.demo.pipeline import DemoConfig, run_demo
 
 
@@ -23,15 +23,12 @@ def demo_command(
     """
     from uoht_cli.app import app  # the demo runs the real sub-commands
 
-    console = Console()
+    console = output()
 
     def invoke(args: list[str]) -> int:
-        code = app(args, standalone_mode=False)
+        code = app(args, standalone_mode=False)  # a sub-command's exit code (its error line is already printed)
         return 0 if code is None else int(code)
 
-    try:
-        report = run_demo(DemoConfig(out=out, minutes=minutes, seed=seed), invoke, console)
-    except RuntimeError as exc:
-        Console(stderr=True, soft_wrap=True).print(f"[red]error:[/] {exc}")
-        raise typer.Exit(1) from None
-    console.print(f"[bold green]demo finished:[/] {report}")
+    with exit_codes(console):
+        report = run_demo(DemoConfig(out=out, minutes=minutes, seed=seed), invoke, console.info)
+    console.wrote(report, "demo report (data, manifests, run, results and plots beside it)")

@@ -5,14 +5,13 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
-from uoht_data.errors import UohtError
+from uoht_cli.output import exit_codes, output
 
 
 def preview_pairs_command(
     manifest: Annotated[Path, typer.Argument(help="Manifest folder (from `uoht build-manifest`).")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="PNG to write.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Image to write (.png, .jpg).")],
     n: Annotated[int, typer.Option("-n", min=1, max=1024, help="Number of pairs.")] = 32,
     source: Annotated[str | None, typer.Option(help="Only this source (default: round-robin over all).")] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the rows and the pairs drawn.")] = 0,
@@ -25,11 +24,8 @@ def preview_pairs_command(
     from uoht_data.manifest.load import load_manifest  # heavy imports after argument parsing
     from uoht_data.pairs.preview import preview_pairs
 
-    console = Console(stderr=True)
-    try:
+    console = output()
+    with exit_codes(console):
         metas = preview_pairs(load_manifest(manifest), out, n=n, source=source, seed=seed)
-    except (UohtError, OSError) as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
     sources = Counter(meta["source"] for meta in metas)
-    console.print(f"wrote {out}: {len(metas)} pairs ({', '.join(f'{k} {v}' for k, v in sources.items())})")
+    console.wrote(out, f"{len(metas)} pairs ({', '.join(f'{k} {v}' for k, v in sources.items())})")

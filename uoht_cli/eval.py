@@ -4,12 +4,12 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from uoht_data.errors import UohtError
+from uoht_cli.output import exit_codes, out_folder, output
 from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.mbpp import PAPER_CANDIDATES, MBPPConfig
+
+RESULTS_MARKER = ".uoht-results"  # marks a results folder `uoht eval` wrote, so that a rerun may write into it
 
 
 def eval_command(
@@ -37,30 +37,25 @@ def eval_command(
     from uoht_data.evaluation.track import evaluate_benchmark, resolve_device
     from uoht_data.tracker.checkpoint import tracker_from_checkpoint
 
-    errors = Console(stderr=True, soft_wrap=True)  # one line per message, however long
+    console = output()
     names = None if sequences is None else [n.strip() for n in sequences.split(",") if n.strip()]
     settings = MBPPConfig(candidates=candidates) if mbpp else None
     device = resolve_device()
-    try:
+    with exit_codes(console):
         model = tracker_from_checkpoint(checkpoint)
         bench = load_benchmark(benchmark)
         wanted = bench.names() if names is None else names
         total = sum(bench.info(name).length for name in wanted)
-        with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeRemainingColumn(), console=errors, transient=True) as progress:
+        out_folder(out, RESULTS_MARKER, "the results (--out)")
+        with console.progress(transient=True) as progress:
             task = progress.add_task(f"tracking on {device}", total=total)
             report = evaluate_benchmark(model, bench, root, out, mbpp=settings, names=wanted,
                                         skip_missing=skip_missing, device=device,
                                         on_frame=lambda: progress.advance(task))
-    except UohtError as exc:
-        errors.print(f"[red]error:[/] {exc}", highlight=False)
-        raise typer.Exit(2) from None
     for name, reason in report.skipped.items():
-        errors.print(f"[yellow]skipped {name}:[/] {reason}", highlight=False)
+        console.warn(f"skipped {name}: {reason}")
     timing = report.timing
     fps = "n/a" if timing["fps"] is None else f"{timing['fps']:.1f}"
     post = f", MBPP n={candidates} {timing['mbpp_ms_per_frame']:.3f} ms/frame" if mbpp else ""
-    Console(soft_wrap=True).print(
-        f"tracked {len(report.runs)} sequences, {timing['frames']} frames at {fps} fps on {device}{post} -> {out}",
-        highlight=False,
-    )
+    console.result(f"tracked {len(report.runs)} sequences, {timing['frames']} frames at {fps} fps on {device}{post}")
+    console.wrote(out, f"{len(report.runs)} <sequence>.txt result files and timing.json")

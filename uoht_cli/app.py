@@ -3,13 +3,13 @@
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
 from uoht_cli import build, demo, stats
 from uoht_cli import eval as eval_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
 from uoht_cli import train as train_cli
+from uoht_cli.output import exit_codes, output
 from uoht_data import __version__
 
 app = typer.Typer(
@@ -18,6 +18,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain help: brackets in help text stay literal, option names are never cut short
 )
 
 
@@ -43,9 +44,11 @@ app.command("score")(score_cli.score_command)
 app.command("demo")(demo.demo_command)
 
 def main() -> None:
-    """Console-script entry point: an operating-system error (permissions, a full disk) is one line and exit 2."""
+    """Console-script entry point: every command's uoht, OS and interrupt errors end in one line and an exit code
+    (`uoht_cli.output.exit_codes`), also those raised while typer parses arguments or runs callbacks."""
+    console = output()
     try:
-        app()
-    except OSError as exc:
-        Console(stderr=True, soft_wrap=True).print(f"[red]error:[/] {exc}", highlight=False)
-        raise SystemExit(2) from None
+        with exit_codes(console):
+            app()
+    except typer.Exit as stop:
+        raise SystemExit(stop.exit_code) from None

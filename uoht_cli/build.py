@@ -4,12 +4,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import Progress
 from rich.table import Table
 
-from uoht_data.errors import UohtError
-from uoht_data.manifest.build import BuildResult, StrictBuildError, build_manifest
+from uoht_cli.output import Output, exit_codes, output
+from uoht_data.manifest.build import BuildResult, build_manifest
 from uoht_data.sources import ScanOptions
 from uoht_data.spec import SourceSpec, load_spec
 
@@ -25,19 +24,12 @@ def build_manifest_command(
     Malformed rows are recorded in OUT/rejects.parquet and summarised (exit 0); with --strict any reject is
     exit 1. A spec or source that cannot be read at all is exit 2.
     """
-    console = Console(stderr=True, soft_wrap=True)
-    try:
+    console = output()
+    with exit_codes(console):
         parsed = load_spec(spec)
-        with Progress(TextColumn("{task.description:<14}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                      console=console, transient=False) as progress:
+        with console.progress() as progress:
             result = build_manifest(parsed, out, strict=strict, workers=workers,
                                     on_source=lambda source: _scan_options(progress, source, workers))
-    except StrictBuildError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(1) from None
-    except UohtError as exc:
-        console.print(f"[red]error:[/] {exc}")
-        raise typer.Exit(2) from None
     _print_summary(console, result)
 
 
@@ -47,16 +39,18 @@ def _scan_options(progress: Progress, source: SourceSpec, workers: int) -> ScanO
                        set_total=lambda total: progress.update(task, total=total))
 
 
-def _print_summary(console: Console, result: BuildResult) -> None:
+def _print_summary(console: Output, result: BuildResult) -> None:
     table = Table(title=f"manifest {result.out}")
     for column in ("source", "kind", "sequences", "frames", "visible", "rejects"):
-        table.add_column(column, justify="left" if column in ("source", "kind") else "right")
+        numeric = column not in ("source", "kind")
+        table.add_column(column, justify="right" if numeric else "left", no_wrap=numeric)
     for s in result.summaries:
         table.add_row(s.name, s.kind, f"{s.sequences:,}", f"{s.frames:,}", f"{s.visible:,}", f"{s.rejects:,}")
-    console.print(table)
+    console.show(table)
     if result.rejects.num_rows:
         reasons = result.rejects.group_by("reason").aggregate([("reason", "count")]).sort_by(
             [("reason_count", "descending")])
         for row in reasons.slice(0, 5).to_pylist():
-            console.print(f"  rejected {row['reason_count']:,} x {row['reason']}")
-        console.print(f"  all rejects: {result.out / 'rejects.parquet'}")
+            console.result(f"  rejected {row['reason_count']:,} x {row['reason']}")
+    totals = f"{sum(s.sequences for s in result.summaries):,} sequences, {result.rejects.num_rows:,} rejects"
+    console.wrote(result.out, f"sequences.parquet, frames/, rejects.parquet, manifest.json ({totals})")

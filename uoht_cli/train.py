@@ -5,11 +5,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
+from uoht_cli.output import EXIT_INTERRUPTED, exit_codes, output
 from uoht_data._toml import read_toml
 from uoht_data.balance import parse_weights
-from uoht_data.errors import TrainError, UohtError
+from uoht_data.errors import TrainError
 from uoht_data.tracker.train_config import PRESETS, TrainConfig, config_from_table
 
 
@@ -20,7 +20,7 @@ def _read_config(path: Path, overrides: dict[str, object]) -> TrainConfig:
 def train_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Run folder: metrics.jsonl, checkpoints/, last.pt, "
                                       "config.toml, loss.png.")],
-    config: Annotated[Path | None, typer.Argument(help="Config TOML (`manifest`, \\[model], \\[train], \\[sampling]); "
+    config: Annotated[Path | None, typer.Argument(help="Config TOML (`manifest`, [model], [train], [sampling]); "
                                                   "default with --resume: OUT/config.toml.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in OUT from OUT/last.pt.")] = False,
     init_checkpoint: Annotated[Path | None, typer.Option(help="Start from these weights (OSTrack_ep0300.pth.tar "
@@ -52,9 +52,9 @@ def train_command(
     writes OUT/last.pt mid-epoch and exits 130; `--resume` continues exactly there. Config, run-folder and
     data errors are one line and exit 2.
     """
-    console = Console(stderr=True)
+    console = output()
     main = os.environ.get("RANK", "0") == "0"
-    try:
+    with exit_codes(console):
         overrides: dict[str, object] = {
             "manifest": manifest, "size": size, "preset": preset, "epochs": epochs,
             "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
@@ -70,14 +70,11 @@ def train_command(
         from uoht_data.tracker.train import train  # torch is imported only when a run starts
 
         result = train(parsed, out, resume=resume, progress=progress)
-    except UohtError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
     if not main:
         return
     if result.interrupted:
-        console.print(f"interrupted at epoch {result.epoch + 1}, step {result.step}: state saved to "
-                      f"{result.out / 'last.pt'}; continue with --resume", highlight=False, soft_wrap=True)
-        raise typer.Exit(130)
-    console.print(f"trained {result.epoch} epochs ({result.step} steps): {result.out / 'last.pt'}, "
-                  f"{result.out / 'metrics.jsonl'}, {result.out / 'loss.png'}", highlight=False, soft_wrap=True)
+        console.info(f"interrupted at epoch {result.epoch + 1}, step {result.step}: state saved to "
+                     f"{result.out / 'last.pt'}; continue with --resume")
+        raise typer.Exit(EXIT_INTERRUPTED)
+    console.result(f"trained {result.epoch} epochs ({result.step} steps)")
+    console.wrote(result.out, "last.pt, checkpoints/, metrics.jsonl, loss.png, config.toml")
