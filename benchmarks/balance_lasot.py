@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+from _shared import lasot_archive
 
 from uoht_data.balance import Recipe, balance_report, plot_balance
 from uoht_data.layouts import lasot_from_annotation_archive
@@ -23,7 +24,6 @@ from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.spec import parse_spec
 
 WORK = Path("/tmp/uoht-bench")
-ARCHIVE = Path(__file__).resolve().parents[2] / "shared" / "data" / "lasot-annotations.tar.xz"
 # (source, kind, sequences, underwater sequences): literature counts, not measured here.
 # GOT-10k: OSTrack trains on GOT10K_vottrain (7,086 sequences, the package's split list); the paper counts 284
 # underwater sequences (7 classes) in GOT-10k. COCO 2017 train: ~860k non-crowd annotations, each drawn like a
@@ -43,7 +43,7 @@ def lasot_train_manifest() -> Manifest:
         if not (root / "airplane").is_dir():
             root = WORK / "LaSOT"
             if not (root / "airplane").is_dir():
-                lasot_from_annotation_archive(ARCHIVE, root)
+                lasot_from_annotation_archive(lasot_archive(), root)
         spec = parse_spec({"name": "lasot-train", "sources": [
             {"kind": "lasot", "name": "lasot", "root": str(root), "split": "train", "verify_images": False}]},
             WORK / "lasot-train.toml")

@@ -17,8 +17,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-ARCHIVE = Path(__file__).resolve().parents[2] / "shared" / "data" / "lasot-annotations.tar.xz"
+from _shared import lasot_archive, require
 
 
 def pytracking_read(seq_dir: Path):  # noqa: ANN201 - mirrors the baseline's return
@@ -51,6 +50,7 @@ FRESH_LOAD = """
 import time; t0 = time.perf_counter()
 import sys
 from uoht_data import load_manifest
+
 m = load_manifest(sys.argv[1])
 index = None
 try:
@@ -64,6 +64,7 @@ print(time.perf_counter() - t0, "torch" in sys.modules, "pandas" in sys.modules)
 
 
 def main() -> None:
+    require("pandas")
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/uoht-bench"))
     parser.add_argument("--repeat", type=int, default=3)
@@ -76,8 +77,8 @@ def main() -> None:
 
     root = args.work / "LaSOT"
     if not root.exists():
-        print(f"laying out {ARCHIVE.name} as LaSOT in {root} ...")
-        lasot_from_annotation_archive(ARCHIVE, root)
+        print(f"laying out {lasot_archive().name} as LaSOT in {root} ...")
+        lasot_from_annotation_archive(lasot_archive(), root)
     spec = parse_spec({"name": "bench", "sources": [{"kind": "lasot", "root": str(root), "split": "all",
                                                       "verify_images": False}]}, args.work / "bench.toml")
     seq_dirs = sorted(p for c in root.iterdir() for p in c.iterdir())

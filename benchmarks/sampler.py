@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
+from _shared import lasot_archive
 
 from uoht_data.layouts import lasot_from_annotation_archive
 from uoht_data.manifest import schema
@@ -34,7 +35,6 @@ from uoht_data.spec import parse_spec
 
 WORK = Path("/tmp/uoht-bench")
 MANIFEST = WORK / "lasot-manifest"
-ARCHIVE = Path(__file__).resolve().parents[2] / "shared" / "data" / "lasot-annotations.tar.xz"
 DRAWS = 10_000_000
 BASELINE_DRAWS = 200_000
 ITER_ITEMS = 1_000_000
@@ -53,7 +53,7 @@ def lasot_manifest() -> Path:
     if not (root / "airplane").is_dir():
         root = WORK / "LaSOT"
         if not (root / "airplane").is_dir():
-            lasot_from_annotation_archive(ARCHIVE, root)
+            lasot_from_annotation_archive(lasot_archive(), root)
     spec = parse_spec({"name": "lasot-all", "sources": [{"kind": "lasot", "name": "lasot", "root": str(root),
                                                          "split": "all", "verify_images": False}]},
                       WORK / "lasot.toml")

@@ -173,3 +173,55 @@ def test_cli_errors_are_one_line_exit_2(manifest: Manifest, args: list[str], mes
     assert result.exit_code == 2
     assert message in result.output and "Traceback" not in result.output
     assert len(result.output.strip().splitlines()) == 1, result.output
+
+
+def test_sources_without_classes_are_unlabelled_not_a_class(tmp_path: Path) -> None:
+    from uoht_data.layouts import write_trackingnet_sequence
+
+    _write(tmp_path / "O", OPEN)
+    for name in ("seq_a", "seq_b"):
+        write_trackingnet_sequence(tmp_path / "TN", "TRAIN_0", name, np.tile([5, 5, 10, 10], (30, 1)))
+    spec = write_spec(tmp_path / "s.toml", textwrap.dedent("""
+        [[sources]]
+        kind = "lasot"
+        name = "open"
+        root = "O"
+        split = "all"
+        verify_images = false
+        [[sources]]
+        kind = "trackingnet"
+        name = "tn"
+        root = "TN"
+        split = "TRAIN_0"
+        verify_images = false
+        """))
+    build_manifest(load_spec(spec), tmp_path / "m")
+    report = balance_report(load_manifest(tmp_path / "m"))
+    assert report["sources"]["tn"]["classes"] == 0 and report["sources"]["tn"]["unlabelled_sequences"] == 2
+    open_air = report["classes"]["open-air"]
+    assert open_air["classes"] == 2  # cat and dog; TrackingNet's unlabelled rows are not a third class
+    assert open_air["unlabelled_share"] == pytest.approx(0.5)
+    entropy = -(2 / 3 * math.log(2 / 3) + 1 / 3 * math.log(1 / 3))  # cat 2/3, dog 1/3 of the labelled draws
+    assert open_air["effective_classes"] == pytest.approx(math.exp(entropy))
+    assert {t["class"] for t in open_air["top"]} == {"cat", "dog"}
+    shown = CliRunner().invoke(app, ["stats", str(tmp_path / "m")], env={"COLUMNS": "200"}).stdout
+    assert next(line for line in shown.splitlines() if line.strip().startswith("tn")).split()[5] == "unlabelled"
+
+
+@pytest.mark.parametrize("flag", [["--weights", "open=1,sea=3"], ["--group-by", "domain"]])
+def test_balance_flags_imply_balance(manifest: Manifest, flag: list[str]) -> None:
+    result = CliRunner().invoke(app, ["stats", str(manifest.root), *flag], env={"COLUMNS": "200"})
+    assert result.exit_code == 0 and "open-air : underwater" in result.stdout and "class balance" in result.stdout
+    if flag[0] == "--weights":
+        assert "open-air : underwater = 0.33 : 1" in result.stdout  # the override is applied, not ignored
+
+
+def test_balance_plot_labels_use_the_tables_basis_and_its_rounding(manifest: Manifest) -> None:
+    from uoht_data.balance import balance_figure
+
+    report = balance_report(manifest, {"open": 2.0, "sea": 1.0})
+    figure = balance_figure([Recipe("r", report)])
+    texts = [t.get_text() for t in figure.axes[0].texts]
+    assert "33.3% (100% of it uw)" in [t.strip() for t in texts]  # a source's underwater share of its own draws
+    assert figure.axes[0].get_title() == "r\n" + report["summary"]["headline"].split(" (")[0]
+    assert report["summary"]["headline"].startswith("open-air : underwater = 2.0 : 1")

@@ -120,3 +120,22 @@ def test_benchmark_json_files(tmp_path: Path) -> None:
         load_benchmark("lasot")
     with pytest.raises(BenchmarkError, match="no subset 'FM'"):
         load_benchmark("uot100").names("FM")
+
+
+def test_benchmark_scripts_without_shared_data_say_so_in_one_line(tmp_path: Path) -> None:
+    """benchmarks/_shared.py in a checkout with no ../shared beside it: one error line naming the file, exit 2."""
+    import shutil
+    import subprocess
+    import sys
+
+    scripts = tmp_path / "checkout" / "benchmarks"
+    scripts.mkdir(parents=True)
+    shutil.copy(Path(__file__).resolve().parents[1] / "benchmarks" / "_shared.py", scripts)
+    for call in ("lasot_archive()", "require('no_such_baseline_library')"):
+        done = subprocess.run([sys.executable, "-c", f"import _shared; _shared.{call}"], cwd=scripts,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and "Traceback" not in done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("error: ")
+    assert str(tmp_path / "shared" / "data" / "lasot-annotations.tar.xz") in subprocess.run(
+        [sys.executable, "-c", "import _shared; _shared.lasot_archive()"], cwd=scripts, capture_output=True,
+        text=True, timeout=60).stderr

@@ -28,3 +28,17 @@ def test_importing_the_package_and_the_cli_does_not_import_torch() -> None:
            "print('torch' in sys.modules, 'pandas' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False"]
+
+
+def test_help_shows_every_option_name_whole_at_80_columns() -> None:
+    import typer
+
+    runner = CliRunner()
+    group = typer.main.get_command(app)
+    for name, command in group.commands.items():
+        shown = runner.invoke(app, [name, "--help"], env={"COLUMNS": "80"}).output
+        assert max(len(line) for line in shown.splitlines()) <= 80, name
+        for param in command.params:
+            for option in param.opts:
+                if option.startswith("--"):
+                    assert option in shown, (name, option)

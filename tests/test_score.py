@@ -147,3 +147,26 @@ def test_cli_scores_a_synthetic_benchmark_end_to_end(tmp_path: Path) -> None:
     skipped = runner.invoke(app, ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root),
                                   "--results", str(shifted), "--skip-missing", "--json", str(out_json)])
     assert skipped.exit_code == 0 and json.loads(out_json.read_text())["num_sequences"] == 2
+
+
+def test_score_table_reads_at_80_columns_with_similar_folder_names(tmp_path: Path) -> None:
+    """`--results results/uot100-dbpp --results results/uot100-mbpp`: both names whole, no number broken."""
+    root = tmp_path / "lookalike"
+    names = write_lookalike_benchmark(root, num_sequences=3, seed=1, num_frames=12)
+    folders = [tmp_path / "results" / "uot100-dbpp", tmp_path / "results" / "uot100-mbpp"]
+    for folder, shift in zip(folders, (3.0, 7.0), strict=True):
+        folder.mkdir(parents=True)
+        for name in names:
+            gt = np.loadtxt((root / name / "groundtruth_rect.txt").read_text().replace(",", " ").splitlines())
+            np.savetxt(folder / f"{name}.txt", gt + [shift, 0, 0, 0], fmt="%.2f", delimiter=",")
+    args = ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root)]
+    for folder in folders:
+        args += ["--results", str(folder)]
+    result = CliRunner().invoke(app, args, env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert max(len(line) for line in lines) <= 80
+    expected = score_results(load_benchmark(root / "benchmark.json"), root, folders).to_json()
+    for label in ("uot100-dbpp", "uot100-mbpp"):
+        row = next(line for line in lines if f" {label} " in line)  # the first subset is "all"
+        assert f"{expected[label]['auc']:.2f}" in row and f"{expected[label]['precision']:.2f}" in row

@@ -9,6 +9,7 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError, SpecError
 from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.sampling import NO_CLASS, Eligibility, GroupBy, build_index, column_codes, group_codes, int_column
+
+if TYPE_CHECKING:  # matplotlib is imported only when plotting
+    from matplotlib.figure import Figure
 
 TOP_CLASSES = 10  # classes listed per domain in the report
 _WEIGHT_TOKEN = re.compile(r"\s*([^=,\s][^=,]*?)\s*=\s*([^=,\s]+)\s*")  # NAME=NUMBER; class names may hold spaces
@@ -204,9 +208,15 @@ def spec_weights_of(path: Path) -> tuple[str, dict[str, float]]:
 
 def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:
     """A PNG like the paper's Fig. 4: per recipe, each source's share of an epoch with its underwater part."""
+    path = Path(path)
+    balance_figure(recipes).savefig(path, dpi=120)
+    return path
+
+
+def balance_figure(recipes: list[Recipe]) -> "Figure":
+    """The figure `plot_balance` writes: bars per source, labelled on the table's basis, titled with the ratio."""
     from matplotlib.figure import Figure  # heavy; only the plot needs it (Figure renders with Agg, no pyplot)
 
-    path = Path(path)
     names = list(dict.fromkeys(name for recipe in recipes for name in recipe.report["sources"]))
     widest = max((100 * s["sample_share"] for r in recipes for s in r.report["sources"].values()), default=1.0)
     fig = Figure(figsize=(5.5 * len(recipes), 0.45 * len(names) + 2.2), layout="constrained")
@@ -232,8 +242,8 @@ def plot_balance(recipes: list[Recipe], path: str | Path) -> Path:
     axes[0].invert_yaxis()  # first source on top; the axes share y, so invert once
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncols=2, fontsize=8)
-    fig.savefig(path, dpi=120)
-    return path
+    return fig
 
 
-__all__ = ["Recipe", "TOP_CLASSES", "balance_report", "headline", "parse_weights", "plot_balance", "recipe_for"]
+__all__ = ["Recipe", "TOP_CLASSES", "balance_figure", "balance_report", "headline", "parse_weights", "plot_balance",
+           "recipe_for"]

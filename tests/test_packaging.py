@@ -1,0 +1,54 @@
+"""The wheel, not the source tree: every module and package-data file is inside it, and the installed `uoht` runs."""
+
+import os
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = {"uoht_data": ROOT / "uoht_data", "uoht_cli": ROOT / "uoht_cli"}
+
+
+def _tree_files() -> set[str]:
+    """Every module and package-data file of the source tree, as wheel paths."""
+    files = set()
+    for package, folder in PACKAGES.items():
+        for path in folder.rglob("*"):
+            if path.is_file() and "__pycache__" not in path.parts and path.suffix != ".pyc":
+                files.add(f"{package}/{path.relative_to(folder).as_posix()}")
+    return files
+
+
+@pytest.mark.slow
+def test_wheel_holds_every_module_and_data_file_and_its_uoht_runs(tmp_path: Path) -> None:
+    dist = tmp_path / "dist"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", str(ROOT), "-w", str(dist)],
+                   check=True, capture_output=True, timeout=600)
+    wheel = next(dist.glob("uoht-*.whl"))
+    inside = set(zipfile.ZipFile(wheel).namelist())
+    missing = _tree_files() - inside
+    assert not missing, f"not in the wheel: {sorted(missing)}"
+    assert "uoht_data/data/lasot_testing_set.txt" in inside and "uoht_data/data/LICENSE-ostrack-mit.txt" in inside
+
+    # A fresh venv with only the wheel; its dependencies come from this environment's site-packages via PYTHONPATH
+    # (that path holds no uoht itself: the editable install is a finder hook, which PYTHONPATH does not run).
+    venv = tmp_path / "venv"
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(venv)], check=True, timeout=120)
+    subprocess.run([sys.executable, "-m", "pip", "--python", str(venv / "bin" / "python"), "install", "--no-deps",
+                    "-q", str(wheel)], check=True, capture_output=True, timeout=300)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join({sysconfig.get_paths()["purelib"],
+                                                        sysconfig.get_paths()["platlib"]})}
+    uoht = str(venv / "bin" / "uoht")
+    version = subprocess.run([uoht, "--version"], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert version.returncode == 0 and version.stdout.startswith("uoht "), version.stderr
+    demo = subprocess.run([uoht, "demo", "--help"], capture_output=True, text=True, env=env, cwd=tmp_path,
+                          timeout=120)
+    assert demo.returncode == 0 and "--out" in demo.stdout, demo.stderr
+    where = subprocess.run([str(venv / "bin" / "python"), "-c", "import uoht_data, uoht_cli; "
+                            "print(uoht_data.__file__); print(uoht_cli.__file__)"],
+                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=60)
+    assert all(line.startswith(str(venv)) for line in where.stdout.split()), where.stdout
