@@ -72,8 +72,14 @@ class Output:
     def show(self, renderable: RenderableType) -> None:
         """A table (see `table`) on stdout, at least as wide as its numbers need: on a narrow terminal the text
         columns wrap, and if that is not enough the table runs past the edge rather than break a number."""
-        needed = Measurement.get(self.stdout, self.stdout.options, renderable).minimum
-        self.stdout.print(renderable, width=max(self.stdout.width, needed), crop=False)
+        unbounded = self.stdout.options.update_width(1 << 16)  # measured at the terminal's width it is clamped to it
+        needed = Measurement.get(self.stdout, unbounded, renderable).minimum
+        width = self.stdout.width
+        self.stdout.width = max(width, needed)  # print(width=...) would clamp to the terminal's width
+        try:
+            self.stdout.print(renderable, crop=False)
+        finally:
+            self.stdout.width = width
 
     def info(self, text: str, style: str | None = None) -> None:
         """A log line (stderr)."""
@@ -100,14 +106,15 @@ class Output:
         return Progress(*columns, console=self.stderr, transient=transient, disable=not self.stderr.is_terminal)
 
 
-def table(title: str, columns: tuple[str, ...], text: tuple[str, ...], **kwargs: Any) -> Table:
-    """A results table: `text` columns left-aligned and wrapped if need be, the others numbers (right-aligned,
-    never broken across lines)."""
+def table(title: str, columns: tuple[str, ...], text: tuple[str, ...], wrap: tuple[str, ...] = (),
+          **kwargs: Any) -> Table:
+    """A results table: `text` columns left-aligned, the others numbers (right-aligned). Only the free-text
+    columns in `wrap` ever wrap: names and numbers are never broken across lines (`Output.show` lets such a table
+    run past a narrow terminal's edge instead)."""
     grid = Table(title=title, **kwargs)
     for column in columns:
-        wrap = column in text
-        grid.add_column(column, justify="left" if wrap else "right", no_wrap=not wrap,
-                        overflow="fold" if wrap else "ignore")
+        grid.add_column(column, justify="left" if column in text else "right", no_wrap=column not in wrap,
+                        overflow="fold")  # never reached by no_wrap columns: `Output.show` gives them their width
     return grid
 
 

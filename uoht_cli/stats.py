@@ -100,7 +100,7 @@ def _print_balance(console: Output, report: dict) -> None:
     top_column = "top classes (share of draws)"
     classes = table("class balance per domain (unlabelled sources are not a class)",
                     ("domain", "classes", "effective classes", "max/min share", top_column, "unlabelled"),
-                    ("domain", top_column))
+                    ("domain", top_column), wrap=(top_column,))
     for name, c in report["classes"].items():
         ratio = "-" if c["max_min_ratio"] is None else f"{c['max_min_ratio']:.1f} x"
         top = ", ".join(f"{t['class']} {_pct(t['share'])}" for t in c["top"])
