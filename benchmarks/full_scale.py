@@ -1,0 +1,322 @@
+"""The paper's six-dataset mix at full size on one machine: build time, stages, peak memory and a fresh load.
+
+Generates annotation files at the real datasets' sizes and layouts (no images; `verify_images = false`):
+TrackingNet's 12 chunks (30,132 sequences, ~14M frames), GOT-10k train (9,335 sequences, ~1.4M frames, with
+meta files), a COCO-2017-sized `instances_train2017.json` (118,287 images, 860,001 annotations with polygons),
+RUOD (14,000 images, 74,903 boxes) and FishExtend (10,000 images, 30,000 boxes), plus the real LaSOT
+annotations from ../shared (3.5M frames). Then, in one run:
+
+1. `build_manifest` end to end with workers 1 and 2, with the time each source's scan takes (parse + validate) and
+   the write (the rest);
+2. the baseline: what OSTrack's loaders do for the same files (pycocotools `COCO()` for the two COCO-format JSONs
+   in their `__init__`, the per-file pandas / csv readers of pytracking's LaSOT, GOT-10k and TrackingNet classes for
+   every sequence once);
+3. the COCO-size JSON alone: parse + index as uoht's COCO reader does, beside pycocotools `COCO()`;
+4. peak memory of a build (a child process's max RSS, less that of a child that only imports uoht) against the
+   size of the output tables in Arrow;
+5. a fresh process: import, `load_manifest` and the `HybridSampler` index.
+
+Run: python benchmarks/full_scale.py [--work /tmp/uoht-full-scale] [--scale 1.0]   (needs `.[bench]` for pandas)
+"""
+
+import argparse
+import contextlib
+import csv
+import io
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from _shared import lasot_archive, require
+
+TRACKINGNET = (12, 30_132, 96, 835)  # chunks, sequences, frame-count range [lo, hi)
+GOT10K = (9_335, 51, 250)
+COCO = (118_287, 860_001, 80)  # images, annotations, categories
+RUOD = (14_000, 74_903, 10)
+FISHEXTEND = (10_000, 30_000, 1)
+
+
+def _box_lines(rng: np.random.Generator, n: int, fmt: str) -> tuple[str, np.ndarray]:
+    """One text of `n` box lines and the character offset where each line ends (a prefix is a shorter file)."""
+    boxes = rng.uniform([0, 0, 10, 10], [600, 400, 200, 150], size=(n, 4))
+    lines = [fmt.format(*box) for box in boxes.tolist()]
+    ends = np.cumsum([len(line) + 1 for line in lines])
+    return "\n".join(lines) + "\n", ends
+
+
+def _write_prefixes(paths: list[Path], lengths: np.ndarray, text: str, ends: np.ndarray) -> None:
+    for path, n in zip(paths, lengths.tolist(), strict=True):
+        path.write_text(text[: ends[n - 1]])
+
+
+def write_trackingnet(root: Path, rng: np.random.Generator, scale: float) -> int:
+    chunks, count, lo, hi = TRACKINGNET
+    count = int(count * scale)
+    lengths = rng.integers(lo, hi, size=count)
+    text, ends = _box_lines(rng, hi, "{:.2f},{:.2f},{:.2f},{:.2f}")
+    paths = []
+    for i in range(count):
+        anno = root / f"TRAIN_{i % chunks}" / "anno"
+        anno.mkdir(parents=True, exist_ok=True)
+        paths.append(anno / f"seq_{i:06d}.txt")
+    _write_prefixes(paths, lengths, text, ends)
+    return int(lengths.sum())
+
+
+def write_got10k(root: Path, rng: np.random.Generator, scale: float) -> int:
+    count, lo, hi = GOT10K
+    count = int(count * scale)
+    lengths = rng.integers(lo, hi, size=count)
+    text, ends = _box_lines(rng, hi, "{:.4f},{:.4f},{:.4f},{:.4f}")
+    absence = "".join("1\n" if k % 37 == 36 else "0\n" for k in range(hi))
+    cover = "".join(f"{8 if k % 37 != 36 else 0}\n" for k in range(hi))
+    names = [f"GOT-10k_Train_{i + 1:06d}" for i in range(count)]
+    train = root / "train"
+    train.mkdir(parents=True, exist_ok=True)
+    (train / "list.txt").write_text("\n".join(names) + "\n")
+    for name, n in zip(names, lengths.tolist(), strict=True):
+        folder = train / name
+        folder.mkdir(exist_ok=True)
+        (folder / "groundtruth.txt").write_text(text[: ends[n - 1]])
+        (folder / "absence.label").write_text(absence[: 2 * n])
+        (folder / "cover.label").write_text(cover[: 2 * n])
+        (folder / "cut_by_image.label").write_text("0\n" * n)
+        (folder / "meta_info.ini").write_text(f"[METAINFO]\nurl: x\nbegin_time: 0\nend_time: 1\nanno_fps: 10Hz\n"
+                                              f"object_class: class{n % 500}\nmotion_class: walking\n"
+                                              "major_class: animal\nroot_class: object\n")
+    return int(lengths.sum())
+
+
+def write_coco_json(path: Path, rng: np.random.Generator, sizes: tuple[int, int, int], polygon: int) -> int:
+    """A COCO instances JSON of the given size, written as text (json.dumps of ~1M dicts would take a minute)."""
+    images, annotations, categories = sizes
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image_of = rng.integers(1, images + 1, size=annotations)
+    boxes = np.round(rng.uniform([0, 0, 4, 4], [500, 400, 200, 150], size=(annotations, 4)), 2)
+    cats = rng.integers(1, categories + 1, size=annotations)
+    poly = ",".join(["12.5"] * polygon)
+    with path.open("w") as f:
+        f.write('{"info": {"description": "uoht full-scale benchmark"}, "licenses": [], "images": [')
+        f.write(",".join(f'{{"id": {i}, "file_name": "{i:012d}.jpg", "width": 640, "height": 480}}'
+                         for i in range(1, images + 1)))
+        f.write('], "annotations": [')
+        step = 100_000
+        for start in range(0, annotations, step):
+            rows = range(start, min(start + step, annotations))
+            f.write(("," if start else "") + ",".join(
+                f'{{"id": {k + 1}, "image_id": {image_of[k]}, "category_id": {cats[k]}, "iscrowd": 0, '
+                f'"area": {boxes[k, 2] * boxes[k, 3]:.1f}, "bbox": [{boxes[k, 0]}, {boxes[k, 1]}, {boxes[k, 2]}, '
+                f'{boxes[k, 3]}], "segmentation": [[{poly}]]}}' for k in rows))
+        f.write('], "categories": [')
+        f.write(",".join(f'{{"id": {c}, "name": "class{c}", "supercategory": "thing"}}'
+                         for c in range(1, categories + 1)))
+        f.write("]}")
+    return annotations
+
+
+def generate(work: Path, scale: float) -> dict[str, Path]:
+    """All six datasets under `work` (reused when already there); returns the roots by source name."""
+    from uoht_data.layouts import lasot_from_annotation_archive
+
+    roots = {name: work / name for name in ("lasot", "got10k", "trackingnet", "coco", "ruod", "fishextend")}
+    done = work / f".generated-{scale}"
+    if done.exists():
+        return roots
+    rng = np.random.default_rng(0)
+    started = time.perf_counter()
+    lasot_from_annotation_archive(lasot_archive(), roots["lasot"])
+    frames = write_trackingnet(roots["trackingnet"], rng, scale) + write_got10k(roots["got10k"], rng, scale)
+    coco = tuple(int(v * scale) if k < 2 else v for k, v in enumerate(COCO))
+    write_coco_json(roots["coco"] / "annotations" / "instances_train2017.json", rng, coco, polygon=24)
+    ruod = tuple(int(v * scale) if k < 2 else v for k, v in enumerate(RUOD))
+    write_coco_json(roots["ruod"] / "RUOD_ANN" / "instances_train.json", rng, ruod, polygon=0)
+    fish = tuple(int(v * scale) if k < 2 else v for k, v in enumerate(FISHEXTEND))
+    write_coco_json(roots["fishextend"] / "annotations" / "train.json", rng, fish, polygon=0)
+    done.write_text("")
+    print(f"generated TrackingNet + GOT-10k ({frames:,} frames), COCO, RUOD, FishExtend and LaSOT in "
+          f"{time.perf_counter() - started:.0f} s under {work}")
+    return roots
+
+
+def spec_for(roots: dict[str, Path], work: Path):  # noqa: ANN201 - a uoht Spec
+    from uoht_data.spec import parse_spec
+
+    splits = {"lasot": "all", "got10k": "train", "trackingnet": "all", "coco": "train2017", "ruod": "train",
+              "fishextend": "train"}
+    sources = [{"kind": name, "root": str(root), "split": splits[name], "verify_images": False}
+               for name, root in roots.items()]
+    for source in sources:
+        if source["kind"] in ("ruod", "fishextend"):
+            source["domain"] = "underwater"
+    return parse_spec({"name": "full-scale", "sources": sources}, work / "full-scale.toml")
+
+
+def timed_build(spec, out: Path, workers: int) -> tuple[float, dict[str, float]]:  # noqa: ANN001
+    """Seconds of the whole build and per stage: each source's scan, then the write (the rest)."""
+    from uoht_data.manifest.build import build_manifest
+    from uoht_data.sources import ScanOptions
+
+    marks: list[tuple[str, float]] = []
+
+    def on_source(source):  # noqa: ANN001, ANN202
+        marks.append((source.name, time.perf_counter()))
+        return ScanOptions(workers=workers)
+
+    start = time.perf_counter()
+    result = build_manifest(spec, out, workers=workers, on_source=on_source)
+    end = time.perf_counter()
+    stages = {}
+    for (name, t), (_, nxt) in zip(marks, [*marks[1:], ("", None)], strict=True):
+        stages[f"scan {name}"] = (nxt or float("nan")) - t
+    # the last source's scan ends when the tables start being written: not observable from outside, so the
+    # last scan and the write are reported together
+    last = marks[-1][0]
+    stages[f"scan {last} + write"] = end - marks[-1][1]
+    del stages[f"scan {last}"]
+    assert result.out == out.resolve()
+    return end - start, stages
+
+
+def baseline(roots: dict[str, Path]) -> dict[str, float]:
+    """OSTrack / pytracking's loaders over the same files: COCO() per JSON, per-sequence readers for the videos."""
+    import pandas
+    from pycocotools.coco import COCO as PyCOCO  # noqa: N811
+
+    def read_csv(path: Path) -> np.ndarray:
+        return pandas.read_csv(path, delimiter=",", header=None, dtype=np.float32, na_filter=False,
+                               low_memory=False).values
+
+    times = {}
+    start = time.perf_counter()
+    for seq in sorted(p for c in roots["lasot"].iterdir() for p in c.iterdir()):
+        read_csv(seq / "groundtruth.txt")
+        for flag in ("full_occlusion.txt", "out_of_view.txt"):
+            with open(seq / flag, newline="") as f:
+                [int(v) for v in list(csv.reader(f))[0]]
+    times["lasot"] = time.perf_counter() - start
+    start = time.perf_counter()
+    train = roots["got10k"] / "train"
+    for name in (train / "list.txt").read_text().split():
+        read_csv(train / name / "groundtruth.txt")
+        for label in ("absence.label", "cover.label"):
+            with open(train / name / label, newline="") as f:
+                [int(v[0]) for v in csv.reader(f)]
+        (train / name / "meta_info.ini").read_text().splitlines()
+    times["got10k"] = time.perf_counter() - start
+    start = time.perf_counter()
+    for anno in sorted(roots["trackingnet"].glob("TRAIN_*/anno/*.txt")):
+        read_csv(anno)
+    times["trackingnet"] = time.perf_counter() - start
+    for name, file in (("coco", "annotations/instances_train2017.json"), ("ruod", "RUOD_ANN/instances_train.json"),
+                       ("fishextend", "annotations/train.json")):
+        start = time.perf_counter()
+        with contextlib.redirect_stdout(io.StringIO()):  # COCO() prints its progress
+            PyCOCO(str(roots[name] / file))
+        times[name] = time.perf_counter() - start
+    return times
+
+
+def coco_json_alone(path: Path) -> tuple[float, float]:
+    """(uoht's COCO reader: load + columns + index, pycocotools COCO()) seconds on the COCO-size JSON."""
+    from pycocotools.coco import COCO as PyCOCO  # noqa: N811
+
+    from uoht_data.sources import coco
+
+    start = time.perf_counter()
+    data = coco.load_instances(path)
+    rejects: list = []
+    coco._annotation_columns(data["annotations"], path, rejects)
+    coco._index(data, path, rejects)
+    ours = time.perf_counter() - start
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()):
+        PyCOCO(str(path))
+    return ours, time.perf_counter() - start
+
+
+# VmHWM, not ru_maxrss: Linux carries ru_maxrss over fork + exec from the parent, VmHWM starts afresh with exec.
+CHILD_BUILD = """
+import sys
+sys.path.insert(0, sys.argv[3])
+from full_scale import spec_for
+from pathlib import Path
+import json
+roots = {k: Path(v) for k, v in json.loads(sys.argv[1]).items()}
+if sys.argv[2] != "-":
+    from uoht_data.manifest.build import build_manifest
+    build_manifest(spec_for(roots, Path(sys.argv[2]).parent), Path(sys.argv[2]))
+else:
+    import uoht_data.manifest.build, uoht_data.sources.coco  # the imports alone: the memory floor
+print(next(int(line.split()[1]) for line in open("/proc/self/status") if line.startswith("VmHWM:")) * 1024)
+"""
+
+FRESH = """
+import sys, time
+start = time.perf_counter()
+from uoht_data import HybridSampler, load_manifest
+manifest = load_manifest(sys.argv[1])
+sampler = HybridSampler(manifest, num_samples=60_000)
+print(time.perf_counter() - start, len(manifest))
+"""
+
+
+def peak_memory(roots: dict[str, Path], out: Path) -> tuple[int, int]:
+    """(max RSS of a build, of a process that only imports uoht) in bytes, each in a fresh child."""
+    here = str(Path(__file__).resolve().parent)
+    args = [json.dumps({k: str(v) for k, v in roots.items()}), str(out), here]
+    build = int(subprocess.run([sys.executable, "-c", CHILD_BUILD, *args], capture_output=True, text=True,
+                               check=True).stdout.split()[-1])
+    floor = int(subprocess.run([sys.executable, "-c", CHILD_BUILD, args[0], "-", here], capture_output=True,
+                               text=True, check=True).stdout.split()[-1])
+    return build, floor
+
+
+def main() -> None:
+    require("pandas")
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/uoht-full-scale"))
+    parser.add_argument("--scale", type=float, default=1.0, help="fraction of the real sizes (LaSOT stays whole)")
+    args = parser.parse_args()
+    from uoht_data.manifest.load import load_manifest
+
+    roots = generate(args.work / f"data-{args.scale}", args.scale)
+    spec = spec_for(roots, args.work)
+    out = args.work / "manifest"
+    totals = {}
+    for workers in (1, 2):
+        totals[workers], stages = timed_build(spec, out, workers)
+        print(f"uoht build, --workers {workers}: {totals[workers]:.2f} s  ("
+              + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + ")")
+    manifest = load_manifest(out)
+    frames = int(sum(s["frames"] for s in manifest.info["sources"].values()))
+    arrow = manifest.sequences.nbytes + manifest.frames.nbytes
+    print(f"manifest: {len(manifest):,} sequences, {frames:,} frames; tables in Arrow {arrow / 2**20:.0f} MiB")
+
+    base = baseline(roots)
+    total_base = sum(base.values())
+    best = min(totals.values())
+    print("OSTrack's loaders on the same files: " + ", ".join(f"{k} {v:.2f} s" for k, v in base.items())
+          + f"; total {total_base:.2f} s")
+    print(f"-> uoht build is {total_base / best:.2f}x faster than OSTrack's loaders (goal >= 5x)")
+
+    ours, theirs = coco_json_alone(roots["coco"] / "annotations" / "instances_train2017.json")
+    print(f"COCO-size JSON parse + index: uoht {ours:.2f} s, pycocotools COCO() {theirs:.2f} s (goal <= 2 s)")
+
+    build_rss, floor_rss = peak_memory(roots, args.work / "manifest-memory")
+    print(f"peak memory of a build: {build_rss / 2**20:.0f} MiB RSS ({(build_rss - floor_rss) / 2**20:.0f} MiB "
+          f"above the {floor_rss / 2**20:.0f} MiB of the imports) = {(build_rss - floor_rss) / arrow:.2f}x the "
+          f"tables' Arrow size (goal <= 2x)")
+
+    fresh = [float(subprocess.run([sys.executable, "-c", FRESH, str(out)], capture_output=True, text=True,
+                                  check=True).stdout.split()[0]) for _ in range(3)]
+    print(f"fresh process: import + load_manifest + HybridSampler index: {min(fresh):.2f} s (goal <= 1 s)")
+    print(f"(this machine: {len(__import__('os').sched_getaffinity(0))} cores; "
+          f"max RSS of this process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB)")
+
+
+if __name__ == "__main__":
+    main()
