@@ -10,7 +10,7 @@ import pyarrow.parquet as pq
 
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
-from uoht_data.manifest._arrow import to_numpy
+from uoht_data._arrow import to_numpy
 
 
 class Manifest:

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
-from uoht_data.manifest._arrow import to_numpy
+from uoht_data._arrow import to_numpy
 from uoht_data.sources._common import Reject
 
 _BOX_NAMES = ["x", "y", "w", "h"]

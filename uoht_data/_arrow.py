@@ -1,4 +1,4 @@
-"""Arrow -> numpy without pyarrow's pandas shim.
+"""Arrow -> numpy without pyarrow's pandas shim (below sources and manifest: both read Arrow columns into numpy).
 
 pyarrow's `to_numpy` and compute calls with Python scalars import pandas whenever it is installed (~0.3 s),
 which alone would break the fresh-process load budget of a manifest; these helpers read the buffers directly.
