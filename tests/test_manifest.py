@@ -111,26 +111,3 @@ def test_cli_os_error_is_one_line(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "Not a directory" in done.stderr and "Traceback" not in done.stderr
 
-
-def test_killed_build_leaves_earlier_manifest_and_its_leftovers_are_cleaned(tmp_path: Path) -> None:
-    """A build SIGKILLed at its last step leaves the earlier manifest as it was; the next build removes its folder."""
-    root = tmp_path / "LaSOT"
-    boxes = np.tile(np.array([[1, 2, 30, 40]], dtype=float), (50, 1))
-    for k in range(3):
-        write_lasot_sequence(root, f"bird-{k + 1}", boxes)
-    spec = write_spec(tmp_path / "s.toml", f'[[sources]]\nkind = "lasot"\nroot = "{root}"\nsplit = "all"\n'
-                                           "verify_images = false\n")
-    build_manifest(load_spec(spec), tmp_path / "m")
-    before = {p: p.read_bytes() for p in (tmp_path / "m").rglob("*") if p.is_file()}
-    child = subprocess.Popen([sys.executable, "-c", "import sys, os, signal\n"
-                              "from uoht_data.manifest import build\n"
-                              "from uoht_data.spec import load_spec\n"
-                              "def die(*args):\n    os.kill(os.getpid(), signal.SIGKILL)\n"
-                              "build._replace = die\n"  # killed after writing everything, before the rename
-                              f"build.build_manifest(load_spec({str(spec)!r}), {str(tmp_path / 'm')!r})\n"])
-    assert child.wait(timeout=120) == -9
-    assert {p: p.read_bytes() for p in (tmp_path / "m").rglob("*") if p.is_file()} == before
-    leftovers = [p for p in tmp_path.iterdir() if p.name.startswith(".m.tmp-")]
-    assert len(leftovers) == 1 and (leftovers[0] / "manifest.json").exists()
-    build_manifest(load_spec(spec), tmp_path / "m")
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".m.")]

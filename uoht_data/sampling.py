@@ -18,9 +18,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from uoht_data._arrow import to_numpy
 from uoht_data.domain import DOMAINS
 from uoht_data.errors import SamplingError
-from uoht_data._arrow import to_numpy
 from uoht_data.manifest.load import Manifest
 
 GroupBy = Literal["source", "domain", "class"]

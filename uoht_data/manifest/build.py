@@ -1,10 +1,8 @@
 """`build_manifest`: read every source of a spec and write the Parquet manifest atomically."""
 
 import json
-import os
 import shutil
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,8 +14,9 @@ import pyarrow.parquet as pq
 
 from uoht_data import __version__
 from uoht_data.domain import assign_domains, read_overrides
-from uoht_data.errors import ManifestError, UohtError
+from uoht_data.errors import UohtError
 from uoht_data.manifest import schema
+from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
 from uoht_data.sources import READERS, Reject, ScanOptions, SourceScan
 from uoht_data.spec import SourceSpec, Spec
 
@@ -41,6 +40,7 @@ class BuildResult:
     out: Path
     summaries: tuple[SourceSummary, ...]
     rejects: pa.Table
+    recovered: tuple[str, ...] = ()  # what was cleaned up after earlier, killed builds of `out`
 
 
 class StrictBuildError(UohtError):
@@ -58,15 +58,20 @@ OnSource = Callable[[SourceSpec], ScanOptions]
 
 
 def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: int = 1,
-                   on_source: OnSource | None = None) -> BuildResult:
+                   on_source: OnSource | None = None, use_exchange: bool = True,
+                   on_step: OnStep | None = None) -> BuildResult:
     """Scan all sources and write `out` (sequences, frames, rejects, manifest.json).
 
     The output is written to a hidden folder beside `out` and renamed into place, so a failed or killed build
     leaves an earlier manifest at `out` untouched. With `strict`, any reject raises `StrictBuildError` and
-    nothing is written. A source that cannot be read at all raises `SourceError`.
+    nothing is written. A source that cannot be read at all raises `SourceError`. An existing `out` is replaced
+    only when it is a uoht manifest or an empty folder (else `ManifestError`); leftovers of killed builds of `out`
+    are recovered first (`uoht_data.manifest.install`). `use_exchange` = False forces the two-rename swap used
+    where renameat2 is missing; `on_step` is called after each step of the final swap (the crash tests kill there).
     """
-    out = Path(out).resolve()
-    _check_target(out)
+    out = Path(out).absolute()
+    recovered = tuple(recover(out))
+    check_replaceable(out)
     scans: list[tuple[SourceSpec, SourceScan]] = []
     for source in spec.sources:
         options = on_source(source) if on_source else ScanOptions(workers=workers)
@@ -75,42 +80,17 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     if strict and rejects.num_rows:
         raise StrictBuildError(rejects, spec.path)
     summaries = tuple(_summary(source, scan) for source, scan in scans)
-    _remove_stale(out)
-    tmp = out.parent / f".{out.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    tmp = temp_path(out)
     try:
         tmp.mkdir(parents=True)
         _write(tmp, spec, scans, rejects, summaries)
-        _replace(tmp, out)
+        step = on_step or (lambda _: None)
+        step("written")
+        install(tmp, out, use_exchange=use_exchange, on_step=step)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
-    return BuildResult(out=out, summaries=summaries, rejects=rejects)
-
-
-def _remove_stale(out: Path) -> None:
-    """Delete the temporary folders of earlier builds of `out` that were killed (their process is gone)."""
-    if not out.parent.is_dir():
-        return
-    for folder in out.parent.glob(f".{out.name}.tmp-*-*"):
-        pid = folder.name.rsplit("-", 2)[-2]
-        if pid.isdigit() and not _alive(int(pid)):
-            shutil.rmtree(folder, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, owned by someone else
-        return True
-    return True
-
-
-def _check_target(out: Path) -> None:
-    """Refuse to replace a non-empty folder that is not a manifest: it may hold a user's data."""
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / schema.INFO_FILE).exists())):
-        raise ManifestError("output exists and is not a uoht manifest; refusing to replace it", out)
+    return BuildResult(out=out, summaries=summaries, rejects=rejects, recovered=recovered)
 
 
 def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
@@ -183,6 +163,7 @@ def _write(folder: Path, spec: Spec, scans: list[tuple[SourceSpec, SourceScan]],
                        write_statistics=["sequence", "frame"])
     pq.write_table(rejects, folder / schema.REJECTS_FILE, compression="zstd")
     info = {
+        "format": schema.FORMAT_MARKER,
         "format_version": schema.FORMAT_VERSION,
         "uoht_version": __version__,
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -193,13 +174,3 @@ def _write(folder: Path, spec: Spec, scans: list[tuple[SourceSpec, SourceScan]],
     }
     (folder / schema.INFO_FILE).write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
 
-
-def _replace(tmp: Path, out: Path) -> None:
-    """Move the finished build into place; the previous manifest is removed only after the new one is there."""
-    if not out.exists():
-        os.replace(tmp, out)
-        return
-    old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-    os.replace(out, old)
-    os.replace(tmp, out)
-    shutil.rmtree(old)

@@ -8,9 +8,9 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from uoht_data._arrow import to_numpy
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
-from uoht_data._arrow import to_numpy
 
 
 class Manifest:

@@ -9,6 +9,8 @@
 import pyarrow as pa
 
 FORMAT_VERSION = 1
+FORMAT_MARKER = "uoht-manifest"  # manifest.json's "format": what tells a uoht manifest from any other manifest.json
+INFO_KEYS = ("format", "format_version", "uoht_version", "created", "spec", "sources")
 
 SEQUENCES = pa.schema([
     ("source", pa.string()),
