@@ -166,10 +166,10 @@ def test_bad_input_is_rejected_with_file_and_line(tmp_path: Path) -> None:
     assert len(_rejects(m)) == len(names) - 1
     by_case = {case: found[name] for name, case in names.items() if name in found}
     assert by_case["fields"][:2] == ("groundtruth.txt", 3) and "found 3" in by_case["fields"][2]
-    assert by_case["number"][:2] == ("groundtruth.txt", 2) and "not a number" in by_case["number"][2]
-    assert by_case["nan"][:2] == ("groundtruth.txt", 4) and "NaN" in by_case["nan"][2]
+    assert by_case["number"][:2] == ("groundtruth.txt", 2) and "not a decimal number" in by_case["number"][2]
+    assert by_case["nan"][:2] == ("groundtruth.txt", 4) and "not a decimal number 'nan'" in by_case["nan"][2]
     assert by_case["short-label"] == ("absence.label", None, "3 flags for 4 boxes")
-    assert by_case["cover-range"] == ("cover.label", 2, "value 9 outside 0..8")
+    assert by_case["cover-range"] == ("cover.label", 2, "flag 2 is 9, expected 0..8")
     assert by_case["missing-folder"] == ("list.txt", 7, "listed sequence folder is missing")
     assert by_case["no-meta"][:2] == ("meta_info.ini", None) and "class" in by_case["no-meta"][2]
 

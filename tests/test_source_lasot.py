@@ -69,9 +69,9 @@ def test_frame_paths_and_image_checks(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(("content", "line", "reason"), [
     (b"1,2,3,4\n1,2,3\n", 2, "expected 4 fields"),
-    (b"1,2,3,4\n1,2,x,4\n", 2, "not a number"),
-    (b"1,2,3,4\n1,2,3,4\nnan,2,3,4\n", 3, "NaN"),
-    (b"1,2,3,4\n1,2,,4\n", 2, "not a number"),  # an empty field is not a null box
+    (b"1,2,3,4\n1,2,x,4\n", 2, "not a decimal number"),
+    (b"1,2,3,4\n1,2,3,4\nnan,2,3,4\n", 3, "not a decimal number 'nan'"),
+    (b"1,2,3,4\n1,2,,4\n", 2, "not a decimal number"),  # an empty field is not a null box
     (b"1,2,3,4\n\n1,2,3,4\n", 2, "expected 4 fields"),
     (b"", None, "empty box file"),
 ])

@@ -118,6 +118,16 @@ def _row_index(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 
+QUOTE_LIMIT = 200  # characters of a file's text quoted in a reject reason (a 10 MB bad line stays one short row)
+
+
+def quote(text: bytes | str, limit: int = QUOTE_LIMIT) -> str:
+    """`repr` of file text for a reject reason, cut to `limit` characters with an ellipsis."""
+    if isinstance(text, bytes):
+        text = text.decode("utf-8", errors="replace")
+    return repr(text[:limit]) + ("…" if len(text) > limit else "")
+
+
 def escape_template(relative: str) -> str:
     """A literal path usable as a `str.format` template (detection images have no frame number)."""
     return relative.replace("{", "{{").replace("}", "}}")

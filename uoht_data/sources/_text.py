@@ -3,9 +3,16 @@
 Box files of all sequences of a source are parsed in one pyarrow CSV call over their concatenated bytes (one
 per-file read costs ~1 ms with pandas; one CSV pass over 3.5M rows ~0.3 s). Only when that strict pass fails are
 the files parsed one by one, to name the bad file and line.
+
+Number grammar of a box field (what the datasets write): an optional sign, decimal digits with an optional
+fraction, an optional decimal exponent, e.g. `12`, `-3.5`, `.5`, `1e3`, `+2.0E-1`; padding spaces are trimmed.
+Hexadecimal (`0x10`), digit separators (`1_000`), quoted fields (`"17"`), `nan` and `inf` are rejected, and so is
+any value that is not finite once cast to float32 (`1e39`). A UTF-8 byte-order mark at the start of any
+annotation file (box or flag file) is ignored; anywhere else it is an error.
 """
 
 import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,9 +21,11 @@ import pyarrow as pa
 import pyarrow.csv as pacsv
 
 from uoht_data._arrow import to_numpy
-from uoht_data.sources._common import Reject
+from uoht_data.sources._common import Reject, quote
 
 _BOX_NAMES = ["x", "y", "w", "h"]
+_NUMBER = re.compile(rb"[+-]?(\d+(\.\d*)?|\.\d+)([eE][+-]?\d+)?")  # no nested repeats: linear time
+BOM = b"\xef\xbb\xbf"
 
 
 @dataclass(frozen=True)
@@ -35,6 +44,8 @@ def _normalise(data: bytes) -> bytes:
     becoming 1234); files without a comma are whitespace-separated and get their runs of spaces/tabs turned
     into single commas.
     """
+    if data.startswith(BOM):
+        data = data[len(BOM):]
     if b"\r" in data:
         data = data.replace(b"\r", b"")
     data = data.rstrip(b" \t\n")
@@ -74,6 +85,8 @@ def read_box_files(paths: list[Path] | list[str], sequences: list[str]) -> list[
         bad_rows = [] if integers else np.flatnonzero(~np.isfinite(columns).all(axis=0))
         ends = np.cumsum(counts)
         bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
+        if b"x" in joined or b"X" in joined:  # the CSV reader's integers accept hexadecimal 0x10; the grammar does not
+            bad_files |= {k for k, i in enumerate(good) if b"x" in blobs[i] or b"X" in blobs[i]}
         start = 0
         for k, i in enumerate(good):
             stop = int(ends[k])
@@ -99,7 +112,7 @@ def _parse_csv(data: bytes) -> pa.Table | None:
             return pacsv.read_csv(
                 io.BytesIO(data),
                 read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
-                parse_options=pacsv.ParseOptions(delimiter=",", ignore_empty_lines=False),
+                parse_options=pacsv.ParseOptions(delimiter=",", quote_char=False, ignore_empty_lines=False),
                 convert_options=pacsv.ConvertOptions(column_types={n: column_type for n in _BOX_NAMES},
                                                      null_values=[], strings_can_be_null=False,
                                                      quoted_strings_can_be_null=False),
@@ -117,31 +130,33 @@ def _parse_slow(path: Path | str, sequence: str, data: bytes) -> BoxFile:
         if len(fields) != 4:
             return BoxFile(path, None, Reject(sequence, str(path), number,
                                               f"expected 4 fields x,y,w,h, found {len(fields)}"))
-        try:
-            values = [float(f) for f in fields]
-        except ValueError:
+        bad = next((f for f in fields if not _NUMBER.fullmatch(f.strip(b" \t"))), None)
+        if bad is not None:
+            return BoxFile(path, None, Reject(sequence, str(path), number, f"not a decimal number {quote(bad)} in "
+                                              f"line {quote(line)}"))
+        with np.errstate(over="ignore"):
+            values = np.array([float(f) for f in fields], dtype=np.float32)
+        if not np.isfinite(values).all():
             return BoxFile(path, None, Reject(sequence, str(path), number,
-                                              f"not a number: {line.decode(errors='replace')!r}"))
-        if not all(np.isfinite(values)):
-            return BoxFile(path, None, Reject(sequence, str(path), number,
-                                              f"NaN or infinite value: {line.decode(errors='replace')!r}"))
+                                              f"value not finite as float32: {quote(line)}"))
         rows.append(values)
     if not rows:
         return BoxFile(path, None, Reject(sequence, str(path), None, "empty box file"))
-    return BoxFile(path, np.asarray(rows, dtype=np.float32), None)
+    return BoxFile(path, np.stack(rows), None)
 
 
-def read_flags(path: Path | str, sequence: str, expected: int, separator: bytes
+def read_flags(path: Path | str, sequence: str, expected: int, separator: bytes, max_value: int = 1
                ) -> tuple[np.ndarray | None, Reject | None]:
     """Parse a file of small integers (0/1 flags, GOT-10k cover 0-8) separated by `separator` (b',' or b'\\n').
 
-    Returns the uint8 values, or a reject when the file is unreadable, malformed, or its length differs from the
-    number of boxes (`expected`).
+    Returns the uint8 values, or a reject when the file is unreadable, malformed, its length differs from the
+    number of boxes (`expected`) or a value is above `max_value` (a LaSOT flag of 7 is not "true").
     """
     try:
-        data = _read(path).strip()
+        data = _read(path)
     except OSError as exc:
         return None, Reject(sequence, str(path), None, f"cannot read flag file: {exc.strerror}")
+    data = (data[len(BOM):] if data.startswith(BOM) else data).strip()
     if data[1::2] == separator * (len(data) // 2):  # strict "d,d,d": every other byte a separator, no copies
         digits, count = data[0::2], (len(data) + 1) // 2
     else:
@@ -157,9 +172,16 @@ def read_flags(path: Path | str, sequence: str, expected: int, separator: bytes
         for index, text in enumerate(fields):
             if not text.strip().isdigit():
                 line = index + 1 if separator == b"\n" else 1
-                return None, Reject(sequence, str(path), line, f"flag {index + 1} is not an integer: {text[:20]!r}")
+                return None, Reject(sequence, str(path), line, f"flag {index + 1} is not an integer: "
+                                                               f"{quote(text, 20)}")
         values = np.array([min(int(f), 255) for f in fields], dtype=np.uint8)
         count = len(fields)
     if count != expected:
         return None, Reject(sequence, str(path), None, f"{count} flags for {expected} boxes")
+    high = np.flatnonzero(values > max_value)
+    if high.size:
+        index = int(high[0])
+        value = int(data.split(separator)[index])
+        return None, Reject(sequence, str(path), index + 1 if separator == b"\n" else 1,
+                            f"flag {index + 1} is {value}, expected 0..{max_value}")
     return values, None

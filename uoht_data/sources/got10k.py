@@ -166,14 +166,8 @@ def _read_sequence(name: str, seq_dir: Path, folder: str, box_file: BoxFile, spl
 
 def _read_label(path: Path, sequence: str, expected: int, max_value: int) -> tuple[np.ndarray, Reject | None]:
     """A one-value-per-line label file, checked for length and range."""
-    values, bad = read_flags(path, sequence, expected, b"\n")
-    if bad or values is None:
-        return np.zeros(0, np.int8), bad
-    out_of_range = np.flatnonzero(values > max_value)
-    if out_of_range.size:
-        line = int(out_of_range[0]) + 1
-        return values, Reject(sequence, str(path), line, f"value {int(values[line - 1])} outside 0..{max_value}")
-    return values, None
+    values, bad = read_flags(path, sequence, expected, b"\n", max_value)
+    return (np.zeros(0, np.int8), bad) if bad or values is None else (values, None)
 
 
 def _read_meta(path: Path, sequence: str, rejects: list[Reject]) -> dict[str, str]:
