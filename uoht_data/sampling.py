@@ -161,10 +161,17 @@ def build_index(manifest: Manifest, weights: Mapping[str, float] | None = None, 
     counts = np.bincount(row_group[rows], minlength=len(kept)).astype(np.int64)
     return SamplingIndex(
         group_by=group_by, names=tuple(names[c] for c in kept), weights=group_weights,
-        probabilities=group_weights / group_weights.sum(), counts=counts,
+        probabilities=shares(group_weights), counts=counts,
         offsets=np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64), members=members.astype(np.int64),
         eligible=eligible, num_rows=len(manifest),
     )
+
+
+def shares(weights: np.ndarray) -> np.ndarray:
+    """Weights (finite, >= 0, not all 0) as fractions summing to 1, without overflow: two weights of 1e308 sum to
+    inf, so they are scaled by the largest first (1e308, 1e308 -> 0.5, 0.5)."""
+    scaled = weights / weights.max()
+    return scaled / scaled.sum()
 
 
 def group_codes(manifest: Manifest, group_by: str) -> tuple[np.ndarray, list[str]]:

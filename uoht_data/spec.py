@@ -1,5 +1,6 @@
 """The declarative manifest spec (TOML under `manifests/`): which sources to read, from where, at what weight."""
 
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ DEFAULT_PAIRING = {"lasot": "ostrack", "got10k": "ostrack", "trackingnet": "ostr
                    "ruod": "uoht", "fishextend": "uoht"}
 
 COMMON_KEYS = ("kind", "name", "root", "split", "weight", "domain", "verify_images", "domain_overrides",
-               "underwater_classes", "pairing")
+               "underwater_classes", "pairing", "allow_empty")
 EXTRA_KEYS: dict[str, tuple[str, ...]] = {
     "lasot": (),
     "got10k": (),
@@ -54,6 +55,7 @@ class SourceSpec:
     domain_overrides: Path | None = None
     underwater_classes: tuple[str, ...] | None = None  # None = the kind's default list (uoht_data.domain)
     pairing: str = "ostrack"
+    allow_empty: bool = False  # a source that yields no sequence is an error (a root one level off) unless set
     annotations: Path | None = None
     images: Path | None = None
     class_map: Path | None = None
@@ -134,7 +136,11 @@ def _parse_source(entry: dict[str, object], index: int, path: Path, check_roots:
         raise SpecError(f"{where}.name = {name!r}: use letters, digits, '_', '-', '.'", path)
     if "root" not in entry:
         raise SpecError(f"{where} ({name}) needs key 'root'", path)
-    root = _resolve(_typed(entry, "root", str, "", path, where), path, f"{where}.root")
+    root_text = _typed(entry, "root", str, "", path, where)
+    if not root_text.strip():
+        raise SpecError(f"{where}.root is empty; give the dataset's folder (an empty root would be the spec's own)",
+                        path)
+    root = _resolve(root_text, path, f"{where}.root")
     if check_roots and not root.is_dir():
         raise SpecError(f"{where}.root: source {name!r} root {root} does not exist or is not a folder", path)
     split = _typed(entry, "split", str, DEFAULT_SPLIT[kind], path, where)
@@ -143,8 +149,8 @@ def _parse_source(entry: dict[str, object], index: int, path: Path, check_roots:
     if kind == "trackingnet" and split != "all" and not re.fullmatch(r"TRAIN_\d+(,TRAIN_\d+)*", split):
         raise SpecError(f"{where}.split = {split!r}: 'all' or comma-separated chunks like 'TRAIN_0,TRAIN_1'", path)
     weight = entry.get("weight", 1.0)
-    if isinstance(weight, bool) or not isinstance(weight, int | float) or weight < 0:
-        raise SpecError(f"{where}.weight must be a number >= 0, got {weight!r}", path)
+    if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight) or weight < 0:
+        raise SpecError(f"{where}.weight must be a finite number >= 0, got {weight!r}", path)
     domain = _typed(entry, "domain", str, "auto", path, where)
     if domain not in DOMAINS:
         raise SpecError(f"{where}.domain = {domain!r}; allowed: {', '.join(DOMAINS)}", path)
@@ -166,6 +172,7 @@ def _parse_source(entry: dict[str, object], index: int, path: Path, check_roots:
         domain_overrides=overrides,
         underwater_classes=None if classes is None else tuple(classes),
         pairing=pairing,
+        allow_empty=_typed(entry, "allow_empty", bool, False, path, where),
         annotations=_optional_path(entry, "annotations", root, path, where, must_exist=False),
         images=_optional_path(entry, "images", root, path, where, must_exist=False),
         class_map=class_map_path,

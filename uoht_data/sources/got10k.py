@@ -16,7 +16,15 @@ from pathlib import Path
 import numpy as np
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
+from uoht_data.sources._common import (
+    Reject,
+    ScanOptions,
+    SourceScan,
+    VideoSequence,
+    quote,
+    video_scan,
+    visible_from_box,
+)
 from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._text import BoxFile, read_box_files, read_flags
 from uoht_data.spec import SourceSpec
@@ -73,7 +81,7 @@ def vot_excluded() -> frozenset[str]:
 def read_list(path: Path) -> list[str]:
     """The names of a `list.txt`, one per line, in file order (blank lines count, so line = index + 1)."""
     try:
-        return [line.strip() for line in path.read_text(encoding="utf-8", errors="replace").splitlines()]
+        return [line.strip() for line in path.read_text(encoding="utf-8-sig", errors="replace").splitlines()]
     except OSError as exc:
         raise SourceError(f"cannot read GOT-10k sequence list: {exc.strerror}", path) from None
 
@@ -81,7 +89,7 @@ def read_list(path: Path) -> list[str]:
 def parse_meta_info(path: Path) -> dict[str, str]:
     """`key: value` pairs of a `meta_info.ini` (section headers and blank lines skipped; keys lower-cased)."""
     meta: dict[str, str] = {}
-    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+    for line in path.read_text(encoding="utf-8-sig", errors="replace").splitlines():
         key, sep, value = line.partition(":")
         if sep and not line.lstrip().startswith(("[", "#", ";")):
             meta[key.strip().lower()] = value.strip()
@@ -116,9 +124,15 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
         options.set_total(len(picked))
     rejects: list[Reject] = []
     present: list[str] = []
+    first_line: dict[str, int] = {}
     for line, name in picked:
+        if name in first_line:
+            rejects.append(Reject(name, str(list_path), line,
+                                  f"duplicate sequence id (first listed at line {first_line[name]})"))
+            continue
+        first_line[name] = line
         if not _NAME.fullmatch(name) or name in (".", ".."):
-            rejects.append(Reject(name, str(list_path), line, f"not a sequence folder name: {name!r}"))
+            rejects.append(Reject(name, str(list_path), line, f"not a sequence folder name: {quote(name)}"))
         elif not (source.root / folder / name).is_dir():
             rejects.append(Reject(name, str(list_path), line, "listed sequence folder is missing"))
         else:

@@ -11,12 +11,21 @@ from importlib import resources
 from pathlib import Path
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
+from uoht_data.sources._common import (
+    Reject,
+    ScanOptions,
+    SourceScan,
+    VideoSequence,
+    is_utf8,
+    printable,
+    video_scan,
+    visible_from_box,
+)
 from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._text import read_box_files, read_flags
 from uoht_data.spec import SourceSpec
 
-_SEQUENCE = re.compile(r"(?P<cls>.+)-(?P<n>\d+)")
+_SEQUENCE = re.compile(r"(?P<cls>.+)-(?P<n>[0-9]+)")  # ASCII digits: int() would also read other scripts' digits
 IMAGE_TEMPLATE = "{cls}/{seq}/img/{{frame:08d}}.jpg"
 
 
@@ -26,13 +35,25 @@ def test_sequences() -> frozenset[str]:
     return frozenset(line.strip() for line in text.splitlines() if line.strip())
 
 
-def _discover(root: Path, split: str, test: frozenset[str]) -> list[tuple[str, str]]:
-    """(class, sequence) pairs present under root, in class then sequence-number order."""
+def _discover(root: Path, split: str, test: frozenset[str], rejects: list[Reject]) -> list[tuple[str, str]]:
+    """(class, sequence) pairs present under root, in class then sequence-number order.
+
+    Files are skipped (a root may hold a README or a domain-overrides file), and so are hidden folders; any other
+    folder that is not `<class>/<class>-<n>` (`airplane/shark-1`, `goldfish/goldfish_1`, a name that is not
+    UTF-8) is recorded as a reject, so that a root one level off is visible rather than silently empty.
+    """
     found: list[tuple[str, str, int]] = []
-    for cls_dir in sorted(p for p in root.iterdir() if p.is_dir()):
-        for seq_dir in cls_dir.iterdir():
-            match = _SEQUENCE.fullmatch(seq_dir.name)
-            if not (match and match["cls"] == cls_dir.name and seq_dir.is_dir()):
+    for cls_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if not is_utf8(cls_dir.name):
+            rejects.append(Reject(None, printable(str(cls_dir)), None, "class folder name is not UTF-8"))
+            continue
+        for seq_dir in sorted(cls_dir.iterdir()):
+            if seq_dir.name.startswith(".") or not seq_dir.is_dir():
+                continue
+            match = _SEQUENCE.fullmatch(seq_dir.name) if is_utf8(seq_dir.name) else None
+            if not (match and match["cls"] == cls_dir.name):
+                rejects.append(Reject(printable(seq_dir.name), printable(str(seq_dir)), None,
+                                      f"folder is not <class>/<class>-<n> (class folder {cls_dir.name!r})"))
                 continue
             in_test = seq_dir.name in test
             if split == "all" or (split == "test") == in_test:
@@ -46,12 +67,12 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     if not source.root.is_dir():
         raise SourceError("LaSOT root is not a folder", source.root)
     test = test_sequences()
-    pairs = _discover(source.root, source.split, test)
+    rejects: list[Reject] = []
+    pairs = _discover(source.root, source.split, test, rejects)
     if options.set_total:
         options.set_total(len(pairs))
     seq_dirs = [os.path.join(source.root, cls, seq) for cls, seq in pairs]  # strings: 4200 paths, no pathlib
     box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], [seq for _, seq in pairs])
-    rejects: list[Reject] = []
     parsed: list[VideoSequence] = []
     for (cls, seq), seq_dir, box_file in zip(pairs, seq_dirs, box_files, strict=True):
         if box_file.reject:

@@ -17,6 +17,8 @@ from uoht_data.sources._common import (
     SourceScan,
     VideoSequence,
     escape_template,
+    is_utf8,
+    printable,
     video_scan,
     visible_from_box,
 )
@@ -59,21 +61,39 @@ def chunks(root: Path, split: str) -> list[str]:
     return sorted(found, key=lambda name: int(_CHUNK.fullmatch(name)[1]))
 
 
+def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str, str]]:
+    """(chunk, sequence) of every `anno/<sequence>.txt`; a name that is not UTF-8, or a sequence already seen in an
+    earlier chunk, is a reject naming the anno file."""
+    pairs: list[tuple[str, str]] = []
+    seen: dict[str, Path] = {}
+    for chunk in chunks(root, split):
+        anno = root / chunk / "anno"
+        if not anno.is_dir():
+            raise SourceError("chunk has no anno folder", anno)
+        for path in sorted(anno.iterdir()):
+            if path.suffix != ".txt" or not path.is_file():
+                continue
+            if not is_utf8(path.name):
+                rejects.append(Reject(None, printable(str(path)), None, "anno file name is not UTF-8"))
+            elif path.stem in seen:
+                rejects.append(Reject(path.stem, str(path), None,
+                                      f"duplicate sequence id (first in {seen[path.stem]})"))
+            else:
+                seen[path.stem] = path
+                pairs.append((chunk, path.stem))
+    return pairs
+
+
 def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     """Read every sequence of the chosen chunks; sequences with a malformed anno file are left out."""
     if not source.root.is_dir():
         raise SourceError("TrackingNet root is not a folder", source.root)
     classes = read_class_map(source.class_map) if source.class_map else {}
-    pairs: list[tuple[str, str]] = []
-    for chunk in chunks(source.root, source.split):
-        anno = source.root / chunk / "anno"
-        if not anno.is_dir():
-            raise SourceError("chunk has no anno folder", anno)
-        pairs.extend((chunk, p.stem) for p in sorted(anno.iterdir()) if p.suffix == ".txt" and p.is_file())
+    rejects: list[Reject] = []
+    pairs = _anno_files(source.root, source.split, rejects)
     if options.set_total:
         options.set_total(len(pairs))
     box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs])
-    rejects: list[Reject] = []
     parsed: list[VideoSequence] = []
     for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
         if box_file.reject or box_file.boxes is None:
