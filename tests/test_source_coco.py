@@ -165,7 +165,7 @@ def test_file_names_escaping_the_root_are_rejected(tmp_path: Path) -> None:
         data["images"][1]["file_name"] = str(outside)
 
     _edit_json(path, edit)
-    manifest = _build(tmp_path, root)
+    manifest = _build(tmp_path, root, allow_empty=True)
     assert len(manifest) == 0
     reasons = {r["sequence"]: r["reason"] for r in manifest.rejects.to_pylist()}
     assert reasons == {"101": "image file_name '../../outside.jpg' escapes the image folder",

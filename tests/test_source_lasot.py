@@ -92,7 +92,7 @@ def test_flag_length_mismatch_drops_sequence(tmp_path: Path) -> None:
     root = tmp_path / "LaSOT"
     folder = write_lasot_sequence(root, "bear-1", _boxes(3))
     (folder / "out_of_view.txt").write_text("0,0\n")
-    result = build_manifest(load_spec(_spec(tmp_path, root)), tmp_path / "m")
+    result = build_manifest(load_spec(_spec(tmp_path, root, extra="allow_empty = true\n")), tmp_path / "m")
     assert result.rejects.column("reason").to_pylist() == ["2 flags for 3 boxes"]
     assert len(load_manifest(tmp_path / "m")) == 0
 
@@ -100,7 +100,7 @@ def test_flag_length_mismatch_drops_sequence(tmp_path: Path) -> None:
 def test_cli_strict_exit_codes_and_earlier_manifest_kept(tmp_path: Path) -> None:
     root = tmp_path / "LaSOT"
     write_lasot_sequence(root, "bear-1", _boxes(3))
-    spec = _spec(tmp_path, root)
+    spec = _spec(tmp_path, root, extra="allow_empty = true\n")
     runner = CliRunner()
     ok = runner.invoke(app, ["build-manifest", str(spec), "--out", str(tmp_path / "m")])
     assert ok.exit_code == 0, ok.output

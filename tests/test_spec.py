@@ -37,7 +37,13 @@ def test_defaults_env_expansion_and_relative_roots(tmp_path: Path, monkeypatch: 
     ('[[sources]]\nkind = "lasot"\nroot = "missing"\n', "does not exist"),
     ('[[sources]]\nkind = "lasot"\nroot = "${UOHT_NOT_SET_VAR}/x"\n', "UOHT_NOT_SET_VAR"),
     ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nsplit = "val"\n', "allowed: train, test, all"),
-    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = -1\n', "weight must be a number >= 0"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = -1\n', "weight must be a finite number >= 0"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = nan\n', "weight must be a finite number >= 0, got nan"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = inf\n', "weight must be a finite number >= 0, got inf"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nweight = -inf\n', "weight must be a finite number >= 0"),
+    ('[[sources]]\nkind = "lasot"\nroot = ""\n', "root is empty"),
+    ('[[sources]]\nkind = "lasot"\nroot = "  "\n', "root is empty"),
+    ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nallow_empty = 1\n', "allow_empty must be a bool"),
     ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\ndomain = "sea"\n', "allowed: auto, underwater, open-air"),
     ('[[sources]]\nkind = "lasot"\nroot = "LaSOT"\nannotations = "a.json"\n', "unknown key 'annotations'"),
     ("", "at least one [[sources]]"),
@@ -61,3 +67,26 @@ def test_shipped_recipes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Non
     assert [s.kind for s in uoht.sources] == ["lasot", "got10k", "coco", "trackingnet", "ruod", "fishextend"]
     assert all(s.weight == 1.0 for s in uoht.sources)
     assert {s.name: s.pairing for s in uoht.sources}["ruod"] == "uoht"
+
+
+def test_non_utf8_spec_is_a_spec_error(tmp_path: Path) -> None:
+    path = tmp_path / "latin1.toml"
+    path.write_bytes(b'name = "caf\xe9"\n[[sources]]\nkind = "lasot"\nroot = "LaSOT"\n')
+    with pytest.raises(SpecError, match="not UTF-8") as info:
+        load_spec(path)
+    assert str(path) in str(info.value)
+
+
+def test_huge_weights_are_finite_and_shares_do_not_overflow(tmp_path: Path) -> None:
+    """Two weights of 1e308 are valid; their shares are 1/2 each, not 0 (the sum would overflow to inf)."""
+    import numpy as np
+
+    from uoht_data.sampling import shares
+
+    _root(tmp_path)
+    spec = load_spec(write_spec(tmp_path / "s.toml", '[[sources]]\nkind = "lasot"\nname = "a"\nroot = "LaSOT"\n'
+                                                     'weight = 1e308\n[[sources]]\nkind = "lasot"\nname = "b"\n'
+                                                     'root = "LaSOT"\nweight = 1e308\n'))
+    assert spec.weights == {"a": 1e308, "b": 1e308}
+    assert shares(np.array(list(spec.weights.values()))).tolist() == [0.5, 0.5]
+    assert shares(np.array([1e308, 0.0, 1e-300])).tolist() == [1.0, 0.0, 0.0]

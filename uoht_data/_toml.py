@@ -9,8 +9,12 @@ from uoht_data.errors import UohtError
 def read_toml(path: Path, error: type[UohtError]) -> dict[str, object]:
     """Parse `path`; a missing file or bad TOML raises `error` naming the file."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
+        return tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a BOM is ignored, as in annotation files
     except FileNotFoundError:
         raise error("file not found", path) from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"not valid TOML: {exc}", path) from None
+    except UnicodeDecodeError as exc:
+        raise error(f"not UTF-8 text (byte {exc.start}); TOML files are UTF-8", path) from None
+    except OSError as exc:
+        raise error(f"cannot read: {exc.strerror}", path) from None

@@ -34,7 +34,13 @@ DOMAINS = ("underwater", "open-air")
 def read_overrides(path: Path) -> dict[str, str]:
     """Parse a `sequence,domain` (or tab-separated) file; '#' starts a comment."""
     overrides: dict[str, str] = {}
-    for number, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+    try:
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is ignored, as in every annotation file
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"domain overrides are not UTF-8 text (byte {exc.start})", path) from None
+    except OSError as exc:
+        raise SpecError(f"cannot read domain overrides: {exc.strerror}", path) from None
+    for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue

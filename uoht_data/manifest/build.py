@@ -14,10 +14,11 @@ import pyarrow.parquet as pq
 
 from uoht_data import __version__
 from uoht_data.domain import assign_domains, read_overrides
-from uoht_data.errors import UohtError
+from uoht_data.errors import SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
-from uoht_data.sources import READERS, Reject, ScanOptions, SourceScan
+from uoht_data.sources import LAYOUTS, READERS, Reject, ScanOptions, SourceScan
+from uoht_data.sources._common import QUOTE_LIMIT, printable
 from uoht_data.spec import SourceSpec, Spec
 
 
@@ -75,7 +76,12 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     scans: list[tuple[SourceSpec, SourceScan]] = []
     for source in spec.sources:
         options = on_source(source) if on_source else ScanOptions(workers=workers)
-        scans.append((source, _finish_source(source, READERS[source.kind](source, options))))
+        scan = _finish_source(source, READERS[source.kind](source, options))
+        if not scan.sequences.num_rows and not source.allow_empty:
+            raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
+                              f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
+                              "allow_empty = true in the spec to build it anyway", source.root)
+        scans.append((source, scan))
     rejects = _rejects_table(scans)
     if strict and rejects.num_rows:
         raise StrictBuildError(rejects, spec.path)
@@ -132,14 +138,20 @@ def _later_duplicates(names: pa.ChunkedArray) -> np.ndarray:
 
 
 def _rejects_table(scans: list[tuple[SourceSpec, SourceScan]]) -> pa.Table:
+    """All rejects as one table; text is made valid UTF-8 and reasons are capped (a last guard for the readers)."""
     rows = [(source.name, r) for source, scan in scans for r in scan.rejects]
     return pa.table({
         "source": pa.array([s for s, _ in rows], pa.string()),
-        "sequence": pa.array([r.sequence for _, r in rows], pa.string()),
-        "path": pa.array([r.path for _, r in rows], pa.string()),
+        "sequence": pa.array([None if r.sequence is None else printable(r.sequence) for _, r in rows], pa.string()),
+        "path": pa.array([printable(r.path) for _, r in rows], pa.string()),
         "line": pa.array([r.line for _, r in rows], pa.int32()),
-        "reason": pa.array([r.reason for _, r in rows], pa.string()),
+        "reason": pa.array([_cap(printable(r.reason)) for _, r in rows], pa.string()),
     }, schema=schema.REJECTS)
+
+
+def _cap(reason: str) -> str:
+    limit = 2 * QUOTE_LIMIT  # a reason quotes at most a capped excerpt, plus its own words
+    return reason if len(reason) <= limit else reason[:limit] + "…"
 
 
 def _summary(source: SourceSpec, scan: SourceScan) -> SourceSummary:

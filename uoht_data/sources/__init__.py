@@ -17,4 +17,14 @@ READERS: dict[str, Reader] = {
     "fishextend": fishextend.scan,
 }
 
-__all__ = ["READERS", "Reader", "Reject", "ScanOptions", "SourceScan"]
+# The on-disk layout each kind expects, for the error of a source that yields no sequence.
+LAYOUTS: dict[str, str] = {
+    "lasot": "<root>/<class>/<class>-<n>/groundtruth.txt with full_occlusion.txt, out_of_view.txt and img/",
+    "got10k": "<root>/<train|val>/list.txt naming <root>/<train|val>/<sequence>/groundtruth.txt",
+    "trackingnet": "<root>/TRAIN_<k>/anno/<sequence>.txt and <root>/TRAIN_<k>/frames/<sequence>/<i>.jpg",
+    "coco": "<root>/annotations/instances_<split>.json and <root>/<split>/*.jpg",
+    "ruod": "<root>/RUOD_ANN/instances_<split>.json and <root>/RUOD_pic/<split>/ (or annotations/ and images/)",
+    "fishextend": "<root>/annotations/<split>.json and <root>/images/",
+}
+
+__all__ = ["LAYOUTS", "READERS", "Reader", "Reject", "ScanOptions", "SourceScan"]

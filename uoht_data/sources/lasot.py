@@ -47,7 +47,12 @@ def _discover(root: Path, split: str, test: frozenset[str], rejects: list[Reject
         if not is_utf8(cls_dir.name):
             rejects.append(Reject(None, printable(str(cls_dir)), None, "class folder name is not UTF-8"))
             continue
-        for seq_dir in sorted(cls_dir.iterdir()):
+        try:
+            children = sorted(cls_dir.iterdir())
+        except OSError as exc:
+            rejects.append(Reject(None, str(cls_dir), None, f"cannot list class folder: {exc.strerror}"))
+            continue
+        for seq_dir in children:
             if seq_dir.name.startswith(".") or not seq_dir.is_dir():
                 continue
             match = _SEQUENCE.fullmatch(seq_dir.name) if is_utf8(seq_dir.name) else None

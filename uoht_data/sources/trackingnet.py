@@ -33,7 +33,7 @@ _CHUNK = re.compile(r"TRAIN_(\d+)")
 def read_class_map(path: Path) -> dict[str, str]:
     """`sequence<TAB>class` lines (blank lines skipped); a malformed line stops the build, naming file and line."""
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise SourceError(f"cannot read TrackingNet class map: {exc}", path) from None
     classes: dict[str, str] = {}
