@@ -233,3 +233,115 @@ def test_image_folder_outside_the_root_exits_2(tmp_path: Path) -> None:
     code, output = _cli("build-manifest", str(_spec(tmp_path, root, images=str(tmp_path / "elsewhere"))),
                         "--out", str(tmp_path / "out"))
     assert code == 2 and "image folder is outside the source root" in output and "Traceback" not in output
+
+
+def _reasons(manifest_or_result) -> dict:  # noqa: ANN001
+    return {r["sequence"]: (r["path"], r["reason"]) for r in manifest_or_result.rejects.to_pylist()}
+
+
+def test_non_finite_bboxes_are_rejects_also_under_strict(tmp_path: Path) -> None:
+    """`[NaN,10,12,12]`, `[5,10,Infinity,12]` (JSON extensions Python reads), 1e39 and 10**400 are not boxes."""
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+    text = path.read_text()
+    data = json.loads(text)
+    data["annotations"][0]["bbox"] = [float("nan"), 10, 12, 12]
+    data["annotations"][1]["bbox"] = [5, 10, float("inf"), 12]
+    data["annotations"][3]["bbox"] = [5, 10, 1e39, 12]
+    data["annotations"].append({"id": 11, "image_id": data["annotations"][3]["image_id"], "category_id": 1,
+                                "bbox": [5, 10, 10**400, 12]})
+    data["annotations"].append({"id": 12, "image_id": data["annotations"][3]["image_id"], "category_id": 1,
+                                "bbox": [5, 10, 3, 4]})
+    path.write_text(json.dumps(data))  # writes NaN and Infinity literally, as the attack files did
+    assert "NaN" in path.read_text() and "Infinity" in path.read_text()
+    with pytest.raises(StrictBuildError, match="not finite as float32"):
+        build_manifest(load_spec(_spec(tmp_path, root)), tmp_path / "out", strict=True)
+    manifest = _build(tmp_path, root)
+    reasons = _reasons(manifest)
+    assert set(reasons) == {"101", "7", "9", "11"}
+    assert all(p == str(path) and "not finite as float32" in r for p, r in reasons.values())
+    assert reasons["101"][1].startswith("annotations[0]: ")
+    assert manifest.column("sequence").tolist() == ["12"] and np.isfinite(manifest.boxes(0)).all()
+
+
+def test_duplicate_image_ids_are_rejected_naming_json_and_ids(tmp_path: Path) -> None:
+    """Two images with id 1: the last used to win, putting a's annotations on b (another file, another size)."""
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+
+    def edit(data: dict) -> None:
+        data["images"][1]["id"] = data["images"][0]["id"]
+
+    _edit_json(path, edit)
+    result = build_manifest(load_spec(_spec(tmp_path, root, allow_empty=True)), tmp_path / "out")
+    rows = result.rejects.to_pylist()
+    summary = [r for r in rows if r["sequence"] is None]
+    image_id = json.loads(path.read_text())["images"][0]["id"]
+    assert [(r["path"], r["reason"]) for r in summary] == [
+        (str(path), f"1 image id(s) appear more than once in 'images', their annotations are left out: {image_id}")]
+    assert {r["sequence"] for r in rows if r["sequence"]} == {"101", "7", "9"}
+    assert len(load_manifest(tmp_path / "out")) == 0
+
+
+def test_duplicate_annotation_ids_name_the_json(tmp_path: Path) -> None:
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+
+    def edit(data: dict) -> None:
+        data["annotations"][3]["id"] = data["annotations"][0]["id"]
+
+    _edit_json(path, edit)
+    manifest = _build(tmp_path, root)
+    assert _reasons(manifest) == {"101": (str(path), "annotations[3]: duplicate annotation id 101 "
+                                                     "(first at annotations[0])")}
+    assert sorted(manifest.column("sequence").tolist()) == ["101", "7"]
+    assert manifest.boxes(manifest.find("coco", "101")).tolist() == [[1.5, 2, 10, 20]]
+
+
+@pytest.mark.parametrize(("file_name", "reason"), [
+    ("a\x00.jpg", "contains a NUL byte"),
+    ("\udcff.jpg", "is not valid Unicode (lone surrogate)"),
+])
+def test_nul_and_surrogate_file_names_are_rejects(tmp_path: Path, file_name: str, reason: str) -> None:
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+
+    def edit(data: dict) -> None:
+        data["images"][0]["file_name"] = file_name
+
+    _edit_json(path, edit)
+    for verify in (True, False):
+        manifest = _build(tmp_path, root, verify_images=verify)
+        reasons = _reasons(manifest)
+        assert set(reasons) == {"101", "7"} and all(reason in r and p == str(path) for p, r in reasons.values())
+        assert manifest.column("sequence").tolist() == ["9"]
+
+
+def test_file_name_too_long_is_one_reject(tmp_path: Path) -> None:
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+
+    def edit(data: dict) -> None:
+        data["images"][0]["file_name"] = "x" * 300 + ".jpg"
+
+    _edit_json(path, edit)
+    manifest = _build(tmp_path, root)
+    reasons = _reasons(manifest)
+    assert set(reasons) == {"101", "7"} and all("cannot open image" in r for _, r in reasons.values())
+    assert manifest.column("sequence").tolist() == ["9"]
+
+
+def test_deeply_nested_json_is_a_source_error(tmp_path: Path) -> None:
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+    path.write_text('{"images": ' + "[" * 100_000 + "]" * 100_000 + ', "annotations": [], "categories": []}')
+    with pytest.raises(SourceError, match="nested too deeply") as info:
+        build_manifest(load_spec(_spec(tmp_path, root)), tmp_path / "out")
+    assert str(path) in str(info.value)
+
+
+def test_bom_in_the_json_is_accepted(tmp_path: Path) -> None:
+    root = tmp_path / "coco"
+    path = _write_coco(root)
+    path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
+    assert len(_build(tmp_path, root)) == 3

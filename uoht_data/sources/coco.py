@@ -27,7 +27,7 @@ import pyarrow.compute as pc
 from pycocotools.coco import COCO
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, visible_from_box
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, is_utf8, printable, quote, visible_from_box
 from uoht_data.sources._frames import image_size
 from uoht_data.spec import SourceSpec
 
@@ -73,6 +73,8 @@ def load_instances(path: Path) -> dict:
         raise SourceError(f"broken JSON: {exc.msg} (column {exc.colno})", path, exc.lineno) from None
     except UnicodeDecodeError:
         raise SourceError("broken JSON: not UTF-8 text", path) from None
+    except RecursionError:
+        raise SourceError("broken JSON: nested too deeply to be a COCO instances file", path) from None
     if not isinstance(data, dict):
         raise SourceError("not a COCO instances file: the top level is not a JSON object", path)
     for key in ("images", "annotations", "categories"):
@@ -90,13 +92,13 @@ def scan_instances(source: SourceSpec, annotations: Path, images: Path, options:
         raise SourceError("image folder not found", images)
     rejects: list[Reject] = []
     anns = _annotation_columns(data["annotations"], annotations, rejects)
-    coco = _index(data, annotations, rejects)
+    coco, duplicate_images = _index(data, annotations, rejects)
     candidate = np.flatnonzero(~anns.skipped)
     _LOG.info("%s: %d crowd/ignore annotations skipped", annotations, int(anns.skipped.sum()))
     cat_ids, cat_inverse = np.unique(anns.category_ids[candidate], return_inverse=True)
     names, supers, cat_known = _categories(coco, cat_ids)
     img_ids, img_inverse = np.unique(anns.image_ids[candidate], return_inverse=True)
-    found = _images(coco, img_ids, annotations, prefix)
+    found = _images(coco, img_ids, annotations, prefix, duplicate_images)
     if source.verify_images:
         found = _verify(root, found, options, rejects)
     elif options.set_total:
@@ -137,9 +139,13 @@ def _annotation_columns(entries: list, path: Path, rejects: list[Reject]) -> _An
     if columns is not None:
         return columns
     clean = []
+    first_index: dict[int, int] = {}
     for index, ann in enumerate(entries):
         problem = _annotation_problem(ann)
+        if problem is None and ann["id"] in first_index:
+            problem = f"duplicate annotation id {ann['id']} (first at annotations[{first_index[ann['id']]}])"
         if problem is None:
+            first_index[ann["id"]] = index
             clean.append(ann)
         else:
             name = str(ann["id"]) if isinstance(ann, dict) and _is_int(ann.get("id")) else None
@@ -166,9 +172,18 @@ def _try_columns(entries: list) -> _Annotations | None:
         ints = np.fromiter(chain.from_iterable(keys), np.int64, count=3 * n).reshape(n, 3)
     except OverflowError:
         return None
-    xywh = np.fromiter(chain.from_iterable(boxes), np.float64, count=4 * n).reshape(n, 4)
+    try:
+        xywh = np.fromiter(chain.from_iterable(boxes), np.float64, count=4 * n).reshape(n, 4)
+    except OverflowError:  # an integer beyond float64
+        return None
+    with np.errstate(over="ignore"):
+        xywh = xywh.astype(np.float32)
+    if not np.isfinite(xywh).all():  # NaN, Infinity (JSON extensions Python accepts) or beyond float32 (1e39)
+        return None
+    if len(np.unique(ints[:, 0])) != n:
+        return None
     skipped = np.array(flags, dtype=np.int64).reshape(2, n).any(axis=0)
-    return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh.astype(np.float32), skipped)
+    return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh, skipped)
 
 
 def _optional(entries: list, key: str) -> list:
@@ -202,22 +217,43 @@ def _annotation_problem(ann: object) -> str | None:
     numbers = isinstance(box, list) and all(isinstance(v, int | float) and not isinstance(v, bool) for v in box)
     if not (numbers and len(box) == 4):
         return "'bbox' is missing or not [x, y, w, h]"
+    if not all(_finite32(v) for v in box):
+        return f"'bbox' {quote(str(box))} is not finite as float32"
     return None
 
 
-def _index(data: dict, path: Path, rejects: list[Reject]) -> COCO:
-    """Index images and categories with pycocotools (its progress prints are swallowed); id-less entries dropped."""
+def _finite32(value: int | float) -> bool:
+    try:
+        as_float = float(value)
+    except OverflowError:
+        return False
+    with np.errstate(over="ignore"):
+        return bool(np.isfinite(np.float32(as_float)))
+
+
+def _index(data: dict, path: Path, rejects: list[Reject]) -> tuple[COCO, frozenset[int]]:
+    """Index images and categories with pycocotools (its progress prints are swallowed); id-less entries and
+    images whose id is given more than once are dropped (the latter returned)."""
     images = [img for img in data["images"] if isinstance(img, dict) and _is_int(img.get("id"))]
     categories = [cat for cat in data["categories"] if isinstance(cat, dict) and _is_int(cat.get("id"))]
     for key, kept in (("images", images), ("categories", categories)):
         if len(kept) != len(data[key]):
             rejects.append(Reject(None, str(path), None,
                                   f"{len(data[key]) - len(kept)} {key} entries without an integer 'id' ignored"))
+    # An id given twice names two different files (or sizes): neither is trusted, so none of their annotations
+    # land on the wrong image. pycocotools would keep the last silently.
+    image_ids, counts = np.unique(np.array([img["id"] for img in images], dtype=np.int64), return_counts=True)
+    duplicate = image_ids[counts > 1]
+    if duplicate.size:
+        listed = ", ".join(map(str, duplicate[:20].tolist())) + (", ..." if duplicate.size > 20 else "")
+        rejects.append(Reject(None, str(path), None, f"{duplicate.size} image id(s) appear more than once in "
+                                                     f"'images', their annotations are left out: {listed}"))
+        images = [img for img in images if img["id"] not in set(duplicate.tolist())]
     coco = COCO()
     coco.dataset = {"images": images, "categories": categories, "annotations": []}
     with contextlib.redirect_stdout(io.StringIO()):
         coco.createIndex()
-    return coco
+    return coco, frozenset(duplicate.tolist())
 
 
 def _categories(coco: COCO, ids: np.ndarray) -> tuple[list[str | None], list[str | None], np.ndarray]:
@@ -235,16 +271,21 @@ def _categories(coco: COCO, ids: np.ndarray) -> tuple[list[str | None], list[str
     return names, supers, known
 
 
-def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str) -> _Images:
+def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str, duplicate: frozenset[int]) -> _Images:
     """Look up each distinct image id: its path template relative to the source root and its JSON size."""
     entries = [coco.imgs.get(i) for i in ids.tolist()]
-    names = pa.array([_text(img.get("file_name")) if img else None for img in entries], pa.string())
+    raw = [img.get("file_name") if img else None for img in entries]
+    bad_text = [_name_problem(name) for name in raw]
+    names = pa.array([None if bad else _text(name) for name, bad in zip(raw, bad_text, strict=True)], pa.string())
     escapes = pc.fill_null(pc.match_substring_regex(names, _ESCAPE), False).to_numpy(zero_copy_only=False)
     usable = pc.is_valid(names).to_numpy(zero_copy_only=False) & ~escapes
     problem: list[Reject | None] = [None] * len(entries)
     for i in np.flatnonzero(~usable).tolist():
         if entries[i] is None:
-            reason = f"image id {ids[i]} is not in 'images'"
+            reason = (f"image id {ids[i]} appears more than once in 'images'" if int(ids[i]) in duplicate
+                      else f"image id {ids[i]} is not in 'images'")
+        elif bad_text[i]:
+            reason = f"image id {ids[i]}: file_name {bad_text[i]}"
         elif escapes[i]:
             reason = f"image file_name {names[i].as_py()!r} escapes the image folder"
         else:
@@ -256,6 +297,17 @@ def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str) -> _Images:
     return _Images(problem=problem, template=templates.to_pylist(),
                    width=[_size(img.get("width")) if img else None for img in entries],
                    height=[_size(img.get("height")) if img else None for img in entries])
+
+
+def _name_problem(name: object) -> str | None:
+    """Why a string file_name cannot be a file name (NUL byte, lone surrogate), or None."""
+    if not isinstance(name, str):
+        return None
+    if "\x00" in name:
+        return f"{printable(quote(name))} contains a NUL byte"
+    if not is_utf8(name):
+        return f"{printable(quote(name))} is not valid Unicode (lone surrogate)"
+    return None
 
 
 def _text(value: object) -> str | None:
@@ -276,8 +328,7 @@ def _verify(root: Path, found: _Images, options: ScanOptions, rejects: list[Reje
         sizes = pool.map(image_size, paths)
         for done, (i, path, size) in enumerate(zip(todo, paths, sizes, strict=True), start=1):
             if size is None:
-                reason = "unreadable image" if path.is_file() else "image file missing on disk"
-                found.problem[i] = Reject(None, str(path), None, reason)
+                found.problem[i] = Reject(None, str(path), None, _unreadable(path))
             else:
                 expected = (found.width[i], found.height[i])
                 if None not in expected and expected != size:
@@ -287,6 +338,17 @@ def _verify(root: Path, found: _Images, options: ScanOptions, rejects: list[Reje
             if options.progress and (done % _PROGRESS_STEP == 0 or done == len(todo)):
                 options.progress(done % _PROGRESS_STEP or _PROGRESS_STEP)
     return found
+
+
+def _unreadable(path: Path) -> str:
+    """Why an image whose header could not be read is unusable (missing, name too long, not an image)."""
+    try:
+        path.stat()
+    except FileNotFoundError:
+        return "image file missing on disk"
+    except OSError as exc:  # ENAMETOOLONG, ENOTDIR, EACCES: one reject, not the end of the build
+        return f"cannot open image: {exc.strerror}"
+    return "unreadable image"
 
 
 def _tables(split: str, anns: _Annotations, keep: np.ndarray, classes: pa.Array, majors: pa.Array,
