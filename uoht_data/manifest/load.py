@@ -6,11 +6,11 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from uoht_data._arrow import to_numpy
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
+from uoht_data.manifest.check import check_frames, check_info, check_schema, check_sequences, read_table
 
 
 class Manifest:
@@ -20,11 +20,13 @@ class Manifest:
     `frames`, `boxes` or `visible` (a sampler needs the sequence table only).
     """
 
-    def __init__(self, root: Path, info: dict, sequences: pa.Table) -> None:
+    def __init__(self, root: Path, info: dict, sequences: pa.Table,
+                 source_rows: dict[str, np.ndarray] | None = None) -> None:
         self.root = root
         self.info = info
         self.sequences = sequences
         self.source_roots: dict[str, Path] = {name: Path(s["root"]) for name, s in info["sources"].items()}
+        self._source_rows = source_rows or {}  # name -> bool mask of its sequence rows, as `load_manifest` found
         self._columns: dict[str, np.ndarray] = {}
 
     @property
@@ -60,11 +62,13 @@ class Manifest:
         return pa.concat_tables([self.frames_of(name) for name in self.info["sources"]])
 
     def frames_of(self, source: str) -> pa.Table:
-        """One source's frames partition."""
+        """One source's frames partition, checked: every sequence's slice holds its own frames 0..n-1."""
         path = self.root / schema.frames_file(source)
-        if not path.exists():
-            raise ManifestError("frames partition missing", path)
-        return pq.ParquetFile(path).read()
+        frames = read_table(path)
+        mask = self._source_rows[source] if source in self._source_rows else self.column("source") == source
+        check_frames(frames, self.column("sequence")[mask], self.column("frame_start")[mask],
+                     self.column("num_frames")[mask].astype(np.int64), path)
+        return frames
 
     @cached_property
     def frame_offsets(self) -> np.ndarray:
@@ -107,7 +111,10 @@ class Manifest:
 
     @cached_property
     def rejects(self) -> pa.Table:
-        return pq.read_table(self.root / schema.REJECTS_FILE)
+        path = self.root / schema.REJECTS_FILE
+        table = read_table(path)
+        check_schema(table.schema, schema.REJECTS, path)
+        return table
 
     def find(self, source: str, sequence: str) -> int:
         """Row index of a (source, sequence) pair."""
@@ -118,17 +125,22 @@ class Manifest:
 
 
 def load_manifest(path: str | Path) -> Manifest:
-    """Open a manifest folder written by `build_manifest`."""
+    """Open a manifest folder written by `build_manifest`, checking it first (`uoht_data.manifest.check`): format
+    marker and version, table schemas, row counts and offsets against the frames partitions, weights, and path
+    templates confined to their source root. Any problem is a `ManifestError` naming the file."""
     root = Path(path).resolve()
     info_path = root / schema.INFO_FILE
     if not info_path.exists():
         raise ManifestError("not a uoht manifest (no manifest.json)", root)
     try:
-        info = json.loads(info_path.read_text(encoding="utf-8"))
+        info = json.loads(info_path.read_bytes())
     except json.JSONDecodeError as exc:
         raise ManifestError(f"broken manifest.json: {exc}", info_path) from None
-    if info.get("format_version") != schema.FORMAT_VERSION:
-        raise ManifestError(f"manifest format {info.get('format_version')}, this uoht reads {schema.FORMAT_VERSION}",
-                            info_path)
-    sequences = pq.ParquetFile(root / schema.SEQUENCES_FILE).read()
-    return Manifest(root, info, sequences)
+    except (ValueError, RecursionError) as exc:  # ValueError: not UTF-8
+        raise ManifestError(f"broken manifest.json: {type(exc).__name__}", info_path) from None
+    except OSError as exc:
+        raise ManifestError(f"cannot read manifest.json: {exc.strerror}", info_path) from None
+    check_info(info, info_path)
+    sequences = read_table(root / schema.SEQUENCES_FILE)
+    source_rows = check_sequences(sequences, info, root)
+    return Manifest(root, info, sequences, source_rows)

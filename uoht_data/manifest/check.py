@@ -1,0 +1,194 @@
+"""What `load_manifest` checks before anything downstream trusts a manifest folder.
+
+Every check is on manifest.json, the sequences table and the Parquet footers of the frames partitions (their row
+counts and schemas), so opening the 3.5M-frame LaSOT manifest stays at a few milliseconds of checking; the
+frames themselves are checked when they are first read (`check_frames`). Each failure is a `ManifestError`
+naming the file and what is wrong.
+"""
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from uoht_data._arrow import to_numpy
+from uoht_data.errors import ManifestError
+from uoht_data.manifest import schema
+from uoht_data.manifest.install import info_problem
+
+_SOURCE_NAME = re.compile(r"[A-Za-z0-9_.\-]+")  # as the spec allows: a name is also a partition folder name
+_PAIRINGS = ("uoht", "ostrack")
+# A template is a relative path whose only format field is the frame number: `{frame}` or `{frame:08d}`, braces
+# otherwise doubled. Anything else (`{frame.__class__}`, `{0}`) could make str.format read attributes.
+_TEMPLATE = r"^(?:[^{}\x00]|\{\{|\}\}|\{frame(?::0?[0-9]{1,2}d)?\})*$"
+_ESCAPE = r"^[/\\]|^[A-Za-z]:|(^|[/\\])\.\.([/\\]|$)"
+_NOT_NULL = ("source", "sequence", "kind", "domain", "num_frames", "num_visible", "path_template", "frame_base",
+             "frame_start")
+
+
+def read_table(path: Path) -> pa.Table:
+    """A whole Parquet file; unreadable or not Parquet is a `ManifestError` naming it."""
+    try:
+        return pq.ParquetFile(path).read()
+    except FileNotFoundError:
+        raise ManifestError("missing", path) from None
+    except (pa.ArrowException, OSError) as exc:
+        raise ManifestError(f"not a readable Parquet file ({_first_line(exc)})", path) from None
+
+
+def footer(path: Path) -> pq.FileMetaData:
+    """The Parquet footer (schema and row count) alone."""
+    try:
+        return pq.read_metadata(path)
+    except FileNotFoundError:
+        raise ManifestError("frames partition missing", path) from None
+    except (pa.ArrowException, OSError) as exc:
+        raise ManifestError(f"not a readable Parquet file ({_first_line(exc)})", path) from None
+
+
+def _first_line(exc: Exception) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0][:200] if text else type(exc).__name__
+
+
+def check_info(info: object, path: Path) -> dict:
+    """manifest.json: uoht's marker, this format version, its keys, and sane per-source entries."""
+    if isinstance(info, dict) and info.get("format") == schema.FORMAT_MARKER and \
+            info.get("format_version") != schema.FORMAT_VERSION:
+        raise ManifestError(f"manifest format {info.get('format_version')!r}, this uoht reads "
+                            f"{schema.FORMAT_VERSION}", path)
+    problem = info_problem(info)
+    if problem:
+        raise ManifestError(f"not a uoht manifest: {problem}", path)
+    spec = info["spec"]
+    if not isinstance(spec, dict) or not isinstance(spec.get("name"), str):
+        raise ManifestError("'spec' has no 'name' string", path)
+    for name, source in info["sources"].items():
+        where = f"sources.{name}"
+        if not _SOURCE_NAME.fullmatch(name):
+            raise ManifestError(f"source name {name!r} is not letters, digits, '_', '-', '.'", path)
+        weight = source.get("weight")
+        if isinstance(weight, bool) or not isinstance(weight, int | float) or not math.isfinite(weight) or weight < 0:
+            raise ManifestError(f"{where}.weight must be a finite number >= 0, got {weight!r}", path)
+        root = source.get("root")
+        if not isinstance(root, str) or not Path(root).is_absolute():
+            raise ManifestError(f"{where}.root must be an absolute path, got {root!r}", path)
+        if source.get("pairing") not in _PAIRINGS:
+            raise ManifestError(f"{where}.pairing must be one of {', '.join(_PAIRINGS)}, got "
+                                f"{source.get('pairing')!r}", path)
+        for key in ("sequences", "frames"):
+            value = source.get(key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ManifestError(f"{where}.{key} must be a count >= 0, got {value!r}", path)
+    return info
+
+
+def check_schema(actual: pa.Schema, expected: pa.Schema, path: Path) -> None:
+    """Column names, order and types as written by this uoht."""
+    got = [(f.name, f.type) for f in actual]
+    want = [(f.name, f.type) for f in expected]
+    if got == want:
+        return
+    names = [n for n, _ in got]
+    missing = [n for n, _ in want if n not in names]
+    if missing:
+        raise ManifestError(f"column(s) missing: {', '.join(missing)}", path)
+    types = dict(got)
+    wrong = [f"{n} is {types[n]}, expected {t}" for n, t in want if types[n] != t]
+    if wrong:
+        raise ManifestError(f"wrong column type: {wrong[0]}", path)
+    extra = [n for n in names if n not in dict(want)]
+    raise ManifestError(f"unexpected column(s) {', '.join(extra)}" if extra else "columns out of order", path)
+
+
+def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np.ndarray]:
+    """The sequences table against manifest.json and the frames footers; returns each source's row mask.
+
+    Each source's rows must tile its frames partition exactly: frame_start = the running sum of num_frames in row
+    order, and the last slice ends at the partition's row count (which manifest.json's count must match too).
+    """
+    path = root / schema.SEQUENCES_FILE
+    check_schema(sequences.schema, schema.SEQUENCES, path)
+    for name in _NOT_NULL:
+        if sequences.column(name).null_count:
+            raise ManifestError(f"column {name} has null values", path)
+    templates = sequences.column("path_template")
+    bad = pc.or_(pc.invert(pc.match_substring_regex(templates, _TEMPLATE)),
+                 pc.match_substring_regex(templates, _ESCAPE))
+    if pc.any(bad).as_py():
+        row = int(np.flatnonzero(to_numpy(bad))[0])
+        raise ManifestError(f"row {row}: path_template {templates[row].as_py()!r} is not a frame path confined to "
+                            "the source root", path)
+    frames = to_numpy(sequences.column("num_frames")).astype(np.int64)
+    visible = to_numpy(sequences.column("num_visible")).astype(np.int64)
+    start = to_numpy(sequences.column("frame_start")).astype(np.int64)
+    _check_values(sequences, frames, visible, path)
+    sources = to_numpy(sequences.column("source"))
+    unknown = sorted(set(np.unique(sources).tolist()) - set(info["sources"]))
+    if unknown:
+        raise ManifestError(f"source {unknown[0]!r} is not in manifest.json", path)
+    masks: dict[str, np.ndarray] = {}
+    for name, entry in info["sources"].items():
+        mask = sources == name
+        counts = frames[mask]
+        if int(mask.sum()) != entry["sequences"]:
+            raise ManifestError(f"source {name!r} has {int(mask.sum())} sequence rows, manifest.json says "
+                                f"{entry['sequences']}", path)
+        expected = np.cumsum(counts) - counts
+        off = np.flatnonzero(start[mask] != expected)
+        if off.size:
+            row = int(np.flatnonzero(mask)[off[0]])
+            raise ManifestError(f"row {row}: frame_start {int(start[row])} does not follow the previous sequence of "
+                                f"source {name!r} (expected {int(expected[off[0]])})", path)
+        partition = root / schema.frames_file(name)
+        meta = footer(partition)
+        check_schema(meta.schema.to_arrow_schema(), schema.FRAMES, partition)
+        total = int(counts.sum())
+        if meta.num_rows != total or total != entry["frames"]:
+            raise ManifestError(f"{meta.num_rows} frame rows, but the sequences of source {name!r} have {total} "
+                                f"frames (manifest.json: {entry['frames']})", partition)
+        masks[name] = mask
+    return masks
+
+
+def _check_values(sequences: pa.Table, frames: np.ndarray, visible: np.ndarray, path: Path) -> None:
+    """Counts in range, and the two-valued columns holding one of their values."""
+    bad = np.flatnonzero((frames < 1) | (visible < 0) | (visible > frames))
+    if bad.size:
+        row = int(bad[0])
+        raise ManifestError(f"row {row}: num_frames {int(frames[row])}, num_visible {int(visible[row])} are not "
+                            "1 <= num_frames, 0 <= num_visible <= num_frames", path)
+    for column, allowed in (("kind", ("video", "image")), ("domain", ("underwater", "open-air"))):
+        values = sequences.column(column)
+        outside = pc.invert(pc.is_in(values, value_set=pa.array(allowed, pa.string())))
+        if pc.any(outside).as_py():
+            row = int(np.flatnonzero(to_numpy(outside))[0])
+            raise ManifestError(f"row {row}: {column} {values[row].as_py()!r} is not one of {', '.join(allowed)}",
+                                path)
+
+
+def check_frames(frames: pa.Table, names: np.ndarray, starts: np.ndarray, counts: np.ndarray, path: Path) -> None:
+    """A frames partition just read: schema, and each sequence's slice starts at its own frame 0 and ends at its
+    last frame (so no sequence is ever given another's boxes)."""
+    check_schema(frames.schema, schema.FRAMES, path)
+    if frames.num_rows != int(counts.sum()):
+        raise ManifestError(f"{frames.num_rows} frame rows, the sequences have {int(counts.sum())}", path)
+    if not len(starts):
+        return
+    lasts = starts + counts - 1
+    frame = to_numpy(frames.column("frame"))
+    sequence = frames.column("sequence")
+    first_name = to_numpy(sequence.take(pa.array(starts, pa.int64())))
+    last_name = to_numpy(sequence.take(pa.array(lasts, pa.int64())))
+    ok = (frame[starts] == 0) & (frame[lasts] == counts - 1) & (first_name == names) & (last_name == names)
+    if not ok.all():
+        index = int(np.argmin(ok))
+        raise ManifestError(f"frames of sequence {names[index]!r} are not rows {int(starts[index])}.."
+                            f"{int(lasts[index])} with frames 0..{int(counts[index] - 1)}", path)
+
+
+__all__ = ["check_frames", "check_info", "check_schema", "check_sequences", "footer", "read_table"]
