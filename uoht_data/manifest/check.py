@@ -18,7 +18,6 @@ import pyarrow.parquet as pq
 from uoht_data._arrow import to_numpy
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
-from uoht_data.manifest.install import info_problem
 
 _SOURCE_NAME = re.compile(r"[A-Za-z0-9_.\-]+")  # as the spec allows: a name is also a partition folder name
 _PAIRINGS = ("uoht", "ostrack")
@@ -28,6 +27,20 @@ _TEMPLATE = r"^(?:[^{}\x00]|\{\{|\}\}|\{frame(?::0?[0-9]{1,2}d)?\})*$"
 _ESCAPE = r"^[/\\]|^[A-Za-z]:|(^|[/\\])\.\.([/\\]|$)"
 _NOT_NULL = ("source", "sequence", "kind", "domain", "num_frames", "num_visible", "path_template", "frame_base",
              "frame_start")
+
+
+def info_problem(info: object) -> str | None:
+    """Why a parsed manifest.json is not one of uoht's (marker, version, keys), or None."""
+    if not isinstance(info, dict):
+        return "manifest.json is not a JSON object"
+    if info.get("format") != schema.FORMAT_MARKER:
+        return f"manifest.json has no \"format\": \"{schema.FORMAT_MARKER}\" marker"
+    missing = [key for key in schema.INFO_KEYS if key not in info]
+    if missing:
+        return f"manifest.json lacks key(s) {', '.join(missing)}"
+    if not isinstance(info["sources"], dict) or not all(isinstance(s, dict) for s in info["sources"].values()):
+        return "manifest.json 'sources' is not an object of source objects"
+    return None
 
 
 def read_table(path: Path) -> pa.Table:
@@ -163,12 +176,12 @@ def _check_values(sequences: pa.Table, frames: np.ndarray, visible: np.ndarray, 
         raise ManifestError(f"row {row}: num_frames {int(frames[row])}, num_visible {int(visible[row])} are not "
                             "1 <= num_frames, 0 <= num_visible <= num_frames", path)
     for column, allowed in (("kind", ("video", "image")), ("domain", ("underwater", "open-air"))):
-        values = sequences.column(column)
-        outside = pc.invert(pc.is_in(values, value_set=pa.array(allowed, pa.string())))
-        if pc.any(outside).as_py():
-            row = int(np.flatnonzero(to_numpy(outside))[0])
-            raise ManifestError(f"row {row}: {column} {values[row].as_py()!r} is not one of {', '.join(allowed)}",
-                                path)
+        # The distinct values only (no pa.array from Python values: that imports pandas, ~0.3 s of a fresh load).
+        values = pc.unique(sequences.column(column)).to_pylist()
+        outside = [v for v in values if v not in allowed]
+        if outside:
+            row = int(np.flatnonzero(to_numpy(sequences.column(column)) == outside[0])[0])
+            raise ManifestError(f"row {row}: {column} {outside[0]!r} is not one of {', '.join(allowed)}", path)
 
 
 def check_frames(frames: pa.Table, names: np.ndarray, starts: np.ndarray, counts: np.ndarray, path: Path) -> None:
@@ -181,9 +194,12 @@ def check_frames(frames: pa.Table, names: np.ndarray, starts: np.ndarray, counts
         return
     lasts = starts + counts - 1
     frame = to_numpy(frames.column("frame"))
-    sequence = frames.column("sequence")
-    first_name = to_numpy(sequence.take(pa.array(starts, pa.int64())))
-    last_name = to_numpy(sequence.take(pa.array(lasts, pa.int64())))
+    sequence = frames.column("sequence").combine_chunks()
+    codes = to_numpy(sequence.indices)
+    if codes.dtype.kind == "f":  # null names
+        raise ManifestError("column sequence has null values", path)
+    dictionary = np.array(sequence.dictionary.to_pylist() + [None], dtype=object)
+    first_name, last_name = dictionary[codes[starts]], dictionary[codes[lasts]]
     ok = (frame[starts] == 0) & (frame[lasts] == counts - 1) & (first_name == names) & (last_name == names)
     if not ok.all():
         index = int(np.argmin(ok))
@@ -191,4 +207,4 @@ def check_frames(frames: pa.Table, names: np.ndarray, starts: np.ndarray, counts
                             f"{int(lasts[index])} with frames 0..{int(counts[index] - 1)}", path)
 
 
-__all__ = ["check_frames", "check_info", "check_schema", "check_sequences", "footer", "read_table"]
+__all__ = ["check_frames", "check_info", "check_schema", "check_sequences", "footer", "info_problem", "read_table"]

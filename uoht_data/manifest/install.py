@@ -21,6 +21,7 @@ from pathlib import Path
 
 from uoht_data.errors import ManifestError
 from uoht_data.manifest import schema
+from uoht_data.manifest.check import info_problem
 
 OnStep = Callable[[str], None]  # called with the name of each swap step just completed (tests kill the build there)
 
@@ -36,20 +37,6 @@ def temp_path(out: Path) -> Path:
 
 def _aside_path(out: Path) -> Path:
     return out.parent / f".{out.name}.old-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-
-
-def info_problem(info: object) -> str | None:
-    """Why a parsed manifest.json is not one of uoht's (marker, version, keys), or None."""
-    if not isinstance(info, dict):
-        return "manifest.json is not a JSON object"
-    if info.get("format") != schema.FORMAT_MARKER:
-        return f"manifest.json has no \"format\": \"{schema.FORMAT_MARKER}\" marker"
-    missing = [key for key in schema.INFO_KEYS if key not in info]
-    if missing:
-        return f"manifest.json lacks key(s) {', '.join(missing)}"
-    if not isinstance(info["sources"], dict) or not all(isinstance(s, dict) for s in info["sources"].values()):
-        return "manifest.json 'sources' is not an object of source objects"
-    return None
 
 
 def layout_problem(folder: Path) -> str | None:
@@ -192,5 +179,5 @@ def install(tmp: Path, out: Path, use_exchange: bool = True, on_step: OnStep | N
     step("old-removed")
 
 
-__all__ = ["OnStep", "check_replaceable", "exchange", "info_problem", "install", "layout_problem", "recover",
+__all__ = ["OnStep", "check_replaceable", "exchange", "install", "layout_problem", "recover",
            "temp_path"]
