@@ -170,3 +170,9 @@ def test_wrong_schema(manifest_dir: Path) -> None:
 def test_wrong_frames_schema(manifest_dir: Path) -> None:
     _edit_table(manifest_dir / FRAMES_A, lambda t: t.drop_columns(["h"]))
     _fails(manifest_dir, FRAMES_A, "column(s) missing: h")
+
+
+def test_non_finite_box_in_frames_is_caught_on_first_read(manifest_dir: Path) -> None:
+    _edit_table(manifest_dir / FRAMES_A, lambda t: _set(t, "w", 5, float("inf")))
+    with pytest.raises(ManifestError, match="frame row 5: w = inf is not finite"):
+        load_manifest(manifest_dir).boxes(1)

@@ -205,6 +205,11 @@ def check_frames(frames: pa.Table, names: np.ndarray, starts: np.ndarray, counts
         index = int(np.argmin(ok))
         raise ManifestError(f"frames of sequence {names[index]!r} are not rows {int(starts[index])}.."
                             f"{int(lasts[index])} with frames 0..{int(counts[index] - 1)}", path)
+    for column in ("x", "y", "w", "h"):
+        values = to_numpy(frames.column(column))
+        if not np.isfinite(values).all():  # the build never writes one; a NaN box would crash pair cropping
+            row = int(np.flatnonzero(~np.isfinite(values))[0])
+            raise ManifestError(f"frame row {row}: {column} = {values[row]} is not finite", path)
 
 
 __all__ = ["check_frames", "check_info", "check_schema", "check_sequences", "footer", "info_problem", "read_table"]
