@@ -11,6 +11,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -19,7 +20,7 @@ from uoht_data.manifest.build import build_manifest
 from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.spec import parse_spec
 
-SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 # Whole-file problems have no line to name.
 FILE_LEVEL = ("empty box file", "flags for", "cannot read")
 
@@ -45,12 +46,12 @@ def box_file(draw: st.DrawFn) -> bytes:
     for _ in range(draw(st.integers(0, 3))):
         row = draw(st.integers(0, len(lines) - 1))
         action = draw(st.sampled_from(["field", "drop", "add", "long"]))
-        if action == "field":
-            lines[row][draw(st.integers(0, 3))] = draw(_NUMBER_TEXT)
-        elif action == "drop" and lines[row]:
-            lines[row].pop()
-        elif action == "add":
+        if not lines[row] or action == "add":
             lines[row].append(draw(_NUMBER_TEXT))
+        elif action == "field":
+            lines[row][draw(st.integers(0, len(lines[row]) - 1))] = draw(_NUMBER_TEXT)
+        elif action == "drop":
+            lines[row].pop()
         else:
             lines[row][0] = "9" * draw(st.integers(300, 3000))
     separator = draw(_SEPARATOR)
@@ -194,18 +195,32 @@ def _finite32(box: object) -> bool:
         return False
 
 
+# The three COCO-format readers: kind, annotation file under the root, split.
+INSTANCE_LAYOUTS = [("coco", "annotations/instances_train2017.json", "train2017"),
+                    ("ruod", "RUOD_ANN/instances_train.json", "train"),
+                    ("fishextend", "annotations/train.json", "train")]
+
+
+def _well_formed(ann: dict) -> bool:
+    """The oracle for one annotation entry: integer ids (int64), 0/1-like integer flags, a finite float32 bbox."""
+    ids_ok = all(type(ann.get(k)) is int and -2**63 <= ann[k] < 2**63 for k in ("id", "image_id", "category_id"))
+    flags_ok = all(type(ann[k]) in (int, bool) and -2**63 <= ann[k] < 2**63 for k in ("iscrowd", "ignore") if k in ann)
+    return ids_ok and flags_ok and _finite32(ann.get("bbox"))
+
+
+@pytest.mark.parametrize(("kind", "relative", "split"), INSTANCE_LAYOUTS)
 @SETTINGS
 @given(anns=coco_annotations())
-def test_coco_mutated_annotation_dicts(anns: list) -> None:
+def test_coco_mutated_annotation_dicts(kind: str, relative: str, split: str, anns: list) -> None:
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "coco"
-        (root / "annotations").mkdir(parents=True)
-        path = root / "annotations" / "instances_train2017.json"
+        root = Path(tmp) / kind
+        path = root / relative
+        path.parent.mkdir(parents=True)
         images = [{"id": 1, "file_name": "a.jpg", "width": 64, "height": 48},
                   {"id": 2, "file_name": "b.jpg", "width": 32, "height": 24}]
         path.write_text(json.dumps({"images": images, "annotations": anns,
                                     "categories": [{"id": 1, "name": "fish"}]}))
-        m = _build(root, "coco", Path(tmp) / "m")
+        m = _build(root, kind, Path(tmp) / "m", split=split)
         _check_manifest(m, {})
         for row in m.rejects.to_pylist():
             assert row["path"] == str(path), row
@@ -215,7 +230,7 @@ def test_coco_mutated_annotation_dicts(anns: list) -> None:
             if isinstance(ann, dict) and type(ann.get("id")) is int:
                 by_id.setdefault(str(ann["id"]), []).append(ann)
         for index, name in enumerate(m.column("sequence")):
-            source = by_id[name][0]
-            assert _finite32(source["bbox"])
+            # The first well-formed entry with that id (a malformed one before it is a reject of its own).
+            source = next(a for a in by_id[name] if _well_formed(a))
             np.testing.assert_array_equal(m.boxes(index)[0], np.array(source["bbox"], np.float64).astype(np.float32))
             assert m.frame_path(index, 0).name == ("a.jpg" if source["image_id"] == 1 else "b.jpg")

@@ -14,6 +14,8 @@ def read_toml(path: Path, error: type[UohtError]) -> dict[str, object]:
         raise error("file not found", path) from None
     except tomllib.TOMLDecodeError as exc:
         raise error(f"not valid TOML: {exc}", path) from None
+    except RecursionError:
+        raise error("not valid TOML: nested too deeply", path) from None
     except UnicodeDecodeError as exc:
         raise error(f"not UTF-8 text (byte {exc.start}); TOML files are UTF-8", path) from None
     except OSError as exc:
