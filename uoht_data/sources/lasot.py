@@ -43,7 +43,7 @@ def _discover(root: Path, split: str, test: frozenset[str], rejects: list[Reject
     UTF-8) is recorded as a reject, so that a root one level off is visible rather than silently empty.
     """
     found: list[tuple[str, str, int]] = []
-    for cls_dir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+    for cls_dir in sorted(p for p in root.iterdir() if os.path.isdir(p) and not p.name.startswith(".")):
         if not is_utf8(cls_dir.name):
             rejects.append(Reject(None, printable(str(cls_dir)), None, "class folder name is not UTF-8"))
             continue
@@ -53,7 +53,7 @@ def _discover(root: Path, split: str, test: frozenset[str], rejects: list[Reject
             rejects.append(Reject(None, str(cls_dir), None, f"cannot list class folder: {exc.strerror}"))
             continue
         for seq_dir in children:
-            if seq_dir.name.startswith(".") or not seq_dir.is_dir():
+            if seq_dir.name.startswith(".") or not os.path.isdir(seq_dir):
                 continue
             match = _SEQUENCE.fullmatch(seq_dir.name) if is_utf8(seq_dir.name) else None
             if not (match and match["cls"] == cls_dir.name):
