@@ -110,10 +110,13 @@ def recover(out: Path) -> list[str]:
 
 def _dead(out: Path, tag: str) -> list[Path]:
     """Hidden `.NAME.<tag>-PID-HEX` folders beside `out` whose process no longer runs."""
+    prefix = f".{out.name}.{tag}-"  # matched as a plain prefix: a name may hold glob characters
     found = []
-    for folder in out.parent.glob(f".{out.name}.{tag}-*-*"):
-        pid = folder.name[len(f".{out.name}.{tag}-"):].split("-")[0]
-        if pid.isdigit() and folder.is_dir() and not folder.is_symlink() and not _alive(int(pid)):
+    for name in os.listdir(out.parent):
+        pid, _, rest = name[len(prefix):].partition("-")
+        folder = out.parent / name
+        if name.startswith(prefix) and pid.isdigit() and rest and folder.is_dir() and not folder.is_symlink() \
+                and not _alive(int(pid)):
             found.append(folder)
     return found
 
