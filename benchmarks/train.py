@@ -151,13 +151,13 @@ def data_only(manifest: Path, workers: int, samples: int, batch: int) -> float:
     from uoht_data.manifest.load import load_manifest
     from uoht_data.pairs.dataset import PairDataset, collate_pairs
     from uoht_data.sampling import HybridSampler
-    from uoht_data.tracker.train import _init_worker
+    from uoht_data.tracker.train_env import init_worker
 
     m = load_manifest(manifest)
     sampler = HybridSampler(m, samples, seed=0)
     loader = DataLoader(PairDataset(m), batch_size=batch, sampler=sampler, num_workers=workers,
                         collate_fn=collate_pairs, drop_last=True, persistent_workers=workers > 0,
-                        worker_init_fn=_init_worker)
+                        worker_init_fn=init_worker)
     for _ in loader:  # warm-up epoch: worker start, albumentations import
         pass
     sampler.set_epoch(1)
