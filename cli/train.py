@@ -44,6 +44,12 @@ def train_command(
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast on CUDA.")] = None,
     max_minutes: Annotated[float | None, typer.Option(help="Stop after the epoch in which this wall-clock budget "
                                                            "(minutes) runs out.")] = None,
+    save_every: Annotated[int | None, typer.Option(help="Write a weights-only epoch checkpoint every N epochs "
+                                                   "(and after the last; default 10).")] = None,
+    keep_last: Annotated[int | None, typer.Option(help="Keep the newest N epoch checkpoints, 0 = all (default 5); "
+                                                  "last.pt is always kept.")] = None,
+    allow_changed_manifest: Annotated[bool, typer.Option("--allow-changed-manifest", help="With --resume: continue "
+                                                         "even though the manifest's content changed.")] = False,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train the bundled OSTrack on a manifest's hybrid stream; flags override the config's keys.
@@ -60,7 +66,7 @@ def train_command(
             "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
             "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
             "device": device, "bf16": bf16, "max_minutes": max_minutes, "init_checkpoint": init_checkpoint,
-            "pretrained_backbone": pretrained_backbone,
+            "pretrained_backbone": pretrained_backbone, "save_every": save_every, "keep_last": keep_last,
             "weights": None if weights is None else parse_weights(weights),
         }
         overrides = {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in overrides.items()}
@@ -68,8 +74,12 @@ def train_command(
             raise TrainError("give a config TOML (or --resume to reuse OUT/config.toml)")
         parsed = _read_config(config if config is not None else out / "config.toml", overrides)
         from uoht_data.tracker.train import train  # torch is imported only when a run starts
+        from uoht_data.tracker.train_folder import inspect_run_folder
 
-        result = train(parsed, out, resume=resume, progress=progress)
+        if resume and main and inspect_run_folder(out).state == "no-checkpoint":
+            console.print(f"{out}: the run stopped before its first checkpoint (no last.pt); restarting it from "
+                          "step 0", highlight=False, soft_wrap=True, markup=False)
+        result = train(parsed, out, resume=resume, progress=progress, allow_changed_manifest=allow_changed_manifest)
     except UohtError as exc:
         console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
         raise typer.Exit(2) from None

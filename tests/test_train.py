@@ -32,7 +32,9 @@ from uoht_data.tracker.train_config import TrainConfig, config_from_table, confi
 
 WIDTH, HEIGHT = 160, 120
 # 3 epochs of 4 steps of 8 pairs: small enough for a CPU core, long enough for the focal loss to fall clearly.
-RUN = {"size": "tiny", "samples_per_epoch": 32, "batch_size": 8, "num_workers": 0, "seed": 0}
+# An epoch checkpoint after every epoch, the newest two kept.
+RUN = {"size": "tiny", "samples_per_epoch": 32, "batch_size": 8, "num_workers": 0, "seed": 0, "save_every": 1,
+       "keep_last": 2}
 
 
 def _background(rng: np.random.Generator) -> np.ndarray:
@@ -141,15 +143,18 @@ def test_loss_falls_and_the_log_is_consistent(reference: Path) -> None:
 
 
 def test_run_folder_holds_epoch_checkpoints_last_config_and_plot(reference: Path, manifest: Path) -> None:
-    assert sorted(p.name for p in (reference / "checkpoints").iterdir()) == [
-        "epoch_0001.pt", "epoch_0002.pt", "epoch_0003.pt"]
+    assert sorted(p.name for p in (reference / "checkpoints").iterdir()) == ["epoch_0002.pt", "epoch_0003.pt"]
     assert not [p for p in reference.rglob("*") if p.name.endswith(".tmp")]
     last = read_checkpoint(reference / "last.pt")
     extra = last["extra"]
     assert (extra["epoch"], extra["step"], extra["epoch_complete"], extra["world_size"]) == (3, 12, True, 1)
     assert last["scheduler"]["last_epoch"] == 3 and len(last["optimizer"]["state"]) > 0
     model = tracker_from_checkpoint(reference / "checkpoints" / "epoch_0002.pt")
-    epoch2 = read_checkpoint(reference / "checkpoints" / "epoch_0002.pt")["net"]
+    epoch2_file = read_checkpoint(reference / "checkpoints" / "epoch_0002.pt")
+    # Epoch checkpoints hold the weights alone, as OSTrack's released files; last.pt the optimiser too.
+    assert epoch2_file["optimizer"] is None and epoch2_file["scheduler"] is None
+    assert epoch2_file["extra"]["epoch"] == 2 and "rng" not in epoch2_file["extra"]
+    epoch2 = epoch2_file["net"]
     assert not torch.equal(epoch2["box_head.conv5_ctr.weight"], last["net"]["box_head.conv5_ctr.weight"])
     assert torch.equal(model.state_dict()["box_head.conv5_ctr.weight"], epoch2["box_head.conv5_ctr.weight"])
     # config.toml is the resolved config and reads back to the same TrainConfig.

@@ -27,6 +27,9 @@ GroupBy = Literal["source", "domain", "class"]
 GROUP_COLUMNS: dict[str, str] = {"source": "source", "domain": "domain", "class": "class_name"}
 NO_CLASS = "(no class)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
 STATE_VERSION = 1
+# The keys of a sampler state and their kinds (ints are >= 0).
+_STATE_KEYS: dict[str, type] = {"version": int, "epoch": int, "consumed_global": int, "seed": int,
+                                "num_samples": int, "fingerprint": str}
 DRAW_CHUNK = 1 << 18  # draws per vectorised chunk: 256k x 8 B temporaries fit in L2/L3
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)  # splitmix64 increment and mixing constants (Steele et al. 2014)
 _MIX1 = np.uint64(0xBF58476D1CE4E5B9)
@@ -331,19 +334,40 @@ class HybridSampler:
         return {"version": STATE_VERSION, "epoch": self.epoch, "consumed_global": position * self.world_size,
                 "seed": self.seed, "num_samples": self.num_samples, "fingerprint": self.index.fingerprint()}
 
-    def load_state_dict(self, state: Mapping[str, object]) -> None:
-        """Continue an epoch where `state` left it; the world size may change if it divides the consumed count."""
-        expected = {"version": STATE_VERSION, "seed": self.seed, "num_samples": self.num_samples,
-                    "fingerprint": self.index.fingerprint()}
+    def load_state_dict(self, state: Mapping[str, object], check_index: bool = True) -> None:
+        """Continue an epoch where `state` left it; the world size may change if it divides the consumed count.
+
+        Every key of `state_dict` must be there with its type and range (`consumed_global` in 0..num_samples), and
+        seed, sample count and index fingerprint must be this sampler's, or it would resume a different stream;
+        `check_index=False` skips the fingerprint (resuming knowingly onto changed data). Problems are
+        `SamplingError`s; nothing is changed unless every check passes.
+        """
+        if not isinstance(state, Mapping):
+            raise SamplingError(f"sampler state is a {type(state).__name__}, not a dict")
+        missing = [key for key in _STATE_KEYS if key not in state]
+        if missing:
+            raise SamplingError(f"sampler state lacks {', '.join(missing)}")
+        for key, kind in _STATE_KEYS.items():
+            value = state[key]
+            if kind is int and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
+                raise SamplingError(f"sampler state has {key} = {value!r}: expected an integer >= 0")
+            if kind is str and not isinstance(value, str):
+                raise SamplingError(f"sampler state has {key} = {value!r}: expected a string")
+        expected = {"version": STATE_VERSION, "seed": self.seed, "num_samples": self.num_samples}
+        if check_index:
+            expected["fingerprint"] = self.index.fingerprint()
         for key, value in expected.items():
-            if state.get(key) != value:
-                raise SamplingError(f"sampler state has {key} = {state.get(key)!r}, this sampler {value!r}: "
+            if state[key] != value:
+                raise SamplingError(f"sampler state has {key} = {state[key]!r}, this sampler {value!r}: "
                                     "it would resume a different stream")
-        consumed = int(state["consumed_global"])  # type: ignore[arg-type]
-        if consumed % self.world_size:
+        consumed = state["consumed_global"]
+        if consumed > self.num_samples:  # type: ignore[operator]
+            raise SamplingError(f"sampler state has consumed_global = {consumed}, more than the epoch's "
+                                f"{self.num_samples} samples")
+        if consumed % self.world_size:  # type: ignore[operator]
             raise SamplingError(f"{consumed} consumed items do not split evenly over {self.world_size} ranks")
-        self.epoch = int(state["epoch"])  # type: ignore[arg-type]
-        self._start = min(consumed // self.world_size, len(self))
+        self.epoch = state["epoch"]  # type: ignore[assignment]
+        self._start = min(consumed // self.world_size, len(self))  # type: ignore[operator]
         self._yielded = self._start
 
     def sequence_probabilities(self) -> np.ndarray:
@@ -368,6 +392,7 @@ def expected_shares(manifest: Manifest, index: SamplingIndex, by: GroupBy = "sou
 
 
 def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
+    """Rank and world size from the arguments or the process group, checked: integers with 0 <= rank < world."""
     if rank is None and world_size is None:
         torch = sys.modules.get("torch")  # a process group implies torch is imported; never import it here
         if torch is not None and torch.distributed.is_available() and torch.distributed.is_initialized():
@@ -375,6 +400,10 @@ def _resolve_rank(rank: int | None, world_size: int | None) -> tuple[int, int]:
         return 0, 1
     if rank is None or world_size is None:
         raise SamplingError(f"give both rank and world_size or neither (got rank={rank}, world_size={world_size})")
+    for name, value in (("rank", rank), ("world_size", world_size)):
+        if isinstance(value, bool) or not isinstance(value, int | np.integer):
+            raise SamplingError(f"{name} must be an integer, got {value!r}")
+    rank, world_size = int(rank), int(world_size)
     if world_size < 1 or not 0 <= rank < world_size:
         raise SamplingError(f"need 0 <= rank < world_size, got rank={rank}, world_size={world_size}")
     return rank, world_size

@@ -3,9 +3,15 @@
 Every file is read with `torch.load(..., weights_only=True)`, so a file can hold only tensors and plain Python
 data; nothing in it is executed. Our parameter names are OSTrack's, so loading is a direct state-dict load,
 checked first so that a wrong file fails with the names that do not fit rather than a half-loaded model.
+
+uoht's own files carry a checksum of their whole payload (tensors byte for byte, plain data by value), verified
+on every read: a flipped bit fails the load instead of evaluating a silently changed tensor. OSTrack's and MAE's
+files have none and load as before. Any weights that are NaN or infinite are refused, whoever wrote the file.
 """
 
 import dataclasses
+import hashlib
+import math
 import os
 import pickle
 from collections.abc import Collection, Mapping
@@ -18,8 +24,14 @@ from torch import Tensor
 from uoht_data.errors import CheckpointError
 from uoht_data.tracker.model import OSTrack, TrackerConfig
 
-# Tag of uoht's own checkpoint files; bump when their layout changes.
-CHECKPOINT_FORMAT = "uoht-ostrack-1"
+# Tag of uoht's own checkpoint files; bump when their layout changes. 2: a payload checksum under "checksum".
+CHECKPOINT_FORMAT = "uoht-ostrack-2"
+# Older tags that still load (they have no checksum to verify).
+_LEGACY_FORMATS = ("uoht-ostrack-1",)
+# The payload digest: BLAKE2b, 128 bits (corruption detection, not a signature).
+_DIGEST_SIZE = 16
+# What torch.save writes: a zip archive; files from torch < 1.6 are a bare pickle (protocol 2 opcode first).
+_ZIP_MAGIC, _PICKLE_MAGIC = b"PK\x03\x04", b"\x80"
 # Template / search position embeddings that MAE files do not have: derived from its 14x14 `pos_embed`.
 _DERIVED_POS_EMBED = ("backbone.pos_embed_z", "backbone.pos_embed_x")
 # How many names an error message lists before "... and N more".
@@ -51,26 +63,97 @@ def _listing(names: Collection[str]) -> str:
     return ", ".join(names[:_MAX_LISTED]) + (f" ... and {more} more" if more > 0 else "")
 
 
+def _first_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
+
+
+def _check_file_kind(path: Path) -> None:
+    """Refuse, by their first bytes, files that are not PyTorch files at all: empty, text, random bytes."""
+    with path.open("rb") as f:
+        head = f.read(64)
+    if not head:
+        raise CheckpointError("file is empty (0 bytes), not a PyTorch weights file", path)
+    if head.startswith((_ZIP_MAGIC, _PICKLE_MAGIC)):
+        return
+    if all(b in b"\t\n\r" or 32 <= b < 127 or b >= 0x80 for b in head):  # no control bytes: text
+        first = head.decode("utf-8", errors="replace").strip().splitlines()
+        raise CheckpointError(f"file is text ({(first[0] if first else '')[:40]!r} ...), not a PyTorch weights "
+                              "file", path)
+    raise CheckpointError(f"not a PyTorch weights file: it starts with bytes {head[:8].hex(' ')}, where torch.save "
+                          "writes a zip archive (50 4b 03 04)", path)
+
+
 def read_weights_file(path: str | Path) -> dict[str, object]:
-    """`torch.load(path, weights_only=True)` on CPU, with unreadable or unsafe files as `CheckpointError`."""
+    """`torch.load(path, weights_only=True)` on CPU, with unreadable or unsafe files as `CheckpointError`.
+
+    A uoht checkpoint (one with a `format` tag) has its payload checksum verified here, so every reader of it
+    (evaluation, `--init-checkpoint`, `--resume`) refuses a damaged file.
+    """
     path = Path(path)
     if not path.is_file():
         raise CheckpointError("weights file not found", path)
     try:
+        _check_file_kind(path)
         content = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
         # weights_only refuses arbitrary Python objects (e.g. a training run's pickled settings or meters).
         raise CheckpointError(
             "file holds Python objects other than tensors and plain data, so it is not loaded "
-            f"(weights_only=True): {str(exc).splitlines()[0]}; re-save just its state dict, e.g. "
+            f"(weights_only=True): {_first_line(exc)}; re-save just its state dict, e.g. "
             "torch.save({'net': torch.load(f, weights_only=False)['net']}, out) with code you trust",
             path,
         ) from exc
-    except (RuntimeError, EOFError, OSError, ValueError) as exc:
-        raise CheckpointError(f"cannot read weights: {exc}", path) from exc
+    except CheckpointError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - torch's reader fails on damaged files with many types (KeyError ...)
+        raise CheckpointError(f"cannot read weights (damaged or truncated file?): {_first_line(exc)}", path) from exc
     if not isinstance(content, dict):
         raise CheckpointError(f"expected a dict at the top of the file, found {type(content).__name__}", path)
+    if "format" in content:
+        _verify_checksum(content, path)
     return content
+
+
+def _update_digest(digest: "hashlib._Hash", key: str, value: object) -> None:
+    """Feed one entry into the digest: tensors by dtype, shape and bytes; containers in key order; scalars by repr."""
+    if isinstance(value, Tensor):
+        tensor = value.detach().cpu().contiguous()
+        digest.update(f"{key}:tensor:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().data)
+    elif isinstance(value, Mapping):
+        digest.update(f"{key}:dict:{len(value)};".encode())
+        for sub in sorted(value, key=repr):
+            _update_digest(digest, f"{key}/{sub!r}", value[sub])
+    elif isinstance(value, list | tuple):
+        digest.update(f"{key}:{type(value).__name__}:{len(value)};".encode())
+        for i, item in enumerate(value):
+            _update_digest(digest, f"{key}/{i}", item)
+    else:
+        digest.update(f"{key}:{type(value).__name__}:{value!r};".encode())
+
+
+def payload_checksum(content: Mapping[str, object]) -> str:
+    """The checksum a uoht checkpoint stores: BLAKE2b over every entry but `checksum` itself."""
+    digest = hashlib.blake2b(digest_size=_DIGEST_SIZE)
+    for key in sorted(k for k in content if k != "checksum"):
+        _update_digest(digest, str(key), content[key])
+    return digest.hexdigest()
+
+
+def _verify_checksum(content: Mapping[str, object], path: Path) -> None:
+    """Check a uoht file's tag and its payload checksum (legacy tags have none)."""
+    tag = content.get("format")
+    if tag in _LEGACY_FORMATS:
+        return
+    if tag != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"unknown checkpoint format {tag!r} (this uoht reads {CHECKPOINT_FORMAT!r})", path)
+    stored = content.get("checksum")
+    if not isinstance(stored, str):
+        raise CheckpointError("uoht checkpoint has no payload checksum", path)
+    actual = payload_checksum(content)
+    if actual != stored:
+        raise CheckpointError(f"checksum mismatch (stored {stored}, payload {actual}): the file is damaged", path)
 
 
 def _state_dict_under(content: Mapping[str, object], key: str, path: Path) -> dict[str, Tensor]:
@@ -78,8 +161,12 @@ def _state_dict_under(content: Mapping[str, object], key: str, path: Path) -> di
     if key not in content:
         raise CheckpointError(f"no {key!r} entry; top-level keys: {_listing([str(k) for k in content])}", path)
     state = content[key]
-    if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
-        raise CheckpointError(f"entry {key!r} is not a dict of tensors", path)
+    if not isinstance(state, Mapping):
+        raise CheckpointError(f"entry {key!r} is a {type(state).__name__}, not a dict of tensors", path)
+    wrong = next(((name, v) for name, v in state.items() if not isinstance(v, Tensor)), None)
+    if wrong is not None:
+        raise CheckpointError(f"entry {key!r} is not a dict of tensors: {key}[{wrong[0]!r}] is a "
+                              f"{type(wrong[1]).__name__}", path)
     return dict(state)
 
 
@@ -107,6 +194,9 @@ def load_net_state(
     if missing:
         raise CheckpointError(f"{len(missing)} model tensors are missing from the file: {_listing(missing)}", path)
     fitting = {name: t for name, t in state.items() if name in own}
+    broken = [name for name, t in fitting.items() if t.is_floating_point() and not bool(torch.isfinite(t).all())]
+    if broken:
+        raise CheckpointError(f"{len(broken)} tensors hold NaN or infinite values: {_listing(broken)}", path)
     model.load_state_dict(fitting, strict=False)
     return LoadReport(
         path=path,
@@ -159,8 +249,10 @@ def save_checkpoint(
     """Write a uoht checkpoint atomically (temporary file in the same folder, then rename).
 
     Holds the tracker config, the weights under `net` (OSTrack's key, so `load_ostrack_checkpoint` reads it),
-    optimiser and scheduler state, and `extra`: plain data or tensors only (epoch, sampler and RNG state ...),
-    since it is read back with weights_only=True. Pass the bare model, not a DDP wrapper.
+    optimiser and scheduler state (None when not given: a weights-only file), `extra`: plain data or tensors only
+    (epoch, sampler and RNG state ...), since it is read back with weights_only=True, and the payload checksum.
+    The file is durable when this returns: written, fsynced, renamed into place and the folder fsynced. Pass the
+    bare model, not a DDP wrapper.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -172,25 +264,63 @@ def save_checkpoint(
         "scheduler": None if scheduler is None else scheduler.state_dict(),
         "extra": dict(extra or {}),
     }
+    content["checksum"] = payload_checksum(content)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        torch.save(content, tmp)
+        with tmp.open("wb") as f:
+            torch.save(content, f)
+            f.flush()
+            os.fsync(f.fileno())
         os.replace(tmp, path)
+        fsync_folder(path.parent)
     finally:
         tmp.unlink(missing_ok=True)
     return path
 
 
+def fsync_folder(folder: Path) -> None:
+    """Make a rename in `folder` durable (POSIX: fsync the directory; a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
 def read_checkpoint(path: str | Path) -> dict[str, object]:
-    """Read a uoht checkpoint (see `save_checkpoint`), checking its format tag."""
+    """Read a uoht checkpoint (see `save_checkpoint`), checking its format tag and payload checksum."""
     path = Path(path)
     content = read_weights_file(path)
-    if content.get("format") != CHECKPOINT_FORMAT:
+    if content.get("format") not in (CHECKPOINT_FORMAT, *_LEGACY_FORMATS):
         raise CheckpointError(
             f"not a uoht checkpoint (format {content.get('format')!r}, expected {CHECKPOINT_FORMAT!r}); "
             "OSTrack's own files load with load_ostrack_checkpoint",
             path,
         )
+    return content
+
+
+def read_training_checkpoint(path: str | Path) -> dict[str, object]:
+    """A uoht checkpoint that can resume a run: `net` (tensors), `optimizer`, `scheduler` and `extra` all present.
+
+    Epoch checkpoints hold weights only (their optimiser state is None), so they are refused with that reason.
+    """
+    path = Path(path)
+    content = read_checkpoint(path)
+    _state_dict_under(content, "net", path)
+    for key in ("optimizer", "scheduler", "extra"):
+        value = content.get(key)
+        if value is None:
+            raise CheckpointError(f"no {key!r} state: a weights-only file (like checkpoints/epoch_NNNN.pt) cannot "
+                                  "resume a run; resume from last.pt, or start a new run from it with "
+                                  "--init-checkpoint", path)
+        if not isinstance(value, Mapping):
+            raise CheckpointError(f"entry {key!r} is a {type(value).__name__}, not a dict", path)
     return content
 
 
@@ -203,15 +333,48 @@ def config_from_checkpoint(content: Mapping[str, object], path: str | Path) -> T
     unknown = sorted(set(raw) - fields)
     if unknown:
         raise CheckpointError(f"checkpoint config has unknown fields: {', '.join(unknown)}", path)
+    defaults = TrackerConfig()
+    for name, value in raw.items():
+        _check_config_value(name, value, getattr(defaults, name), path)
     try:
         return TrackerConfig(**raw)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"checkpoint config is invalid: {exc}", path) from exc
 
 
+def _check_config_value(name: str, value: object, default: object, path: str | Path) -> None:
+    """A stored config value has its field's kind (that of the default) and, for sizes and counts, is >= 1."""
+    def number(v: object, kind: type) -> bool:
+        return not isinstance(v, bool) and isinstance(v, int if kind is int else int | float)
+
+    if isinstance(default, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(default, int | float):
+        ok = number(value, type(default)) and (not isinstance(default, int) or value >= 1)  # type: ignore[operator]
+        ok = ok and (not isinstance(default, float) or 0 <= value < math.inf)  # type: ignore[operator]
+    elif isinstance(default, tuple):
+        kind = type(default[0]) if default else float
+        ok = isinstance(value, list | tuple) and all(number(v, kind) for v in value)
+    else:
+        ok = True
+    if not ok:
+        raise CheckpointError(f"checkpoint config has {name} = {value!r}, which cannot build a model (expected "
+                              f"{'a positive ' if type(default) is int else 'a '}{type(default).__name__} like "
+                              f"{default!r})", path)
+
+
+def build_tracker(config: TrackerConfig, path: str | Path) -> OSTrack:
+    """`OSTrack(config)` for a config read from a file; a config that passes its checks but cannot be built (a
+    size torch refuses) is a `CheckpointError` too."""
+    try:
+        return OSTrack(config)
+    except (RuntimeError, ValueError, TypeError, OverflowError, MemoryError) as exc:
+        raise CheckpointError(f"checkpoint config cannot build a model: {_first_line(exc)}", path) from exc
+
+
 def tracker_from_checkpoint(path: str | Path) -> OSTrack:
     """Build the tracker a uoht checkpoint describes and load its weights (for evaluation)."""
     content = read_checkpoint(path)
-    model = OSTrack(config_from_checkpoint(content, path))
+    model = build_tracker(config_from_checkpoint(content, path), path)
     load_net_state(model, _state_dict_under(content, "net", Path(path)), path)
     return model

@@ -1,10 +1,12 @@
 """Where the tracker is trained: HybridSampler -> PairDataset -> OSTrack -> tracking_loss, in one process or DDP.
 
-A run folder holds `config.toml` (the resolved config), `metrics.jsonl` (one line per step), `checkpoints/
-epoch_NNNN.pt` (each epoch, atomic), `last.pt` (the newest state: an epoch's, or a mid-epoch one written on
-SIGINT/SIGTERM) and `loss.png`. `train(..., resume=True)` continues from `last.pt` exactly: model, optimiser,
-scheduler, sampler position and RNG states are restored, and every sample is a pure function of (seed, epoch,
-position), so on CPU the resumed steps repeat the uninterrupted run's losses.
+A run folder holds `config.toml` (the resolved config), `metrics.jsonl` (one line per step), `last.pt` (the
+newest full state, rewritten durably at each epoch's end or mid-epoch on SIGINT/SIGTERM), `checkpoints/
+epoch_NNNN.pt` (weights only, every `save_every` epochs and the last, the newest `keep_last` kept) and
+`loss.png`. `train(..., resume=True)` continues from `last.pt` exactly: model, optimiser, scheduler, sampler
+position and RNG states are restored, and every sample is a pure function of (seed, epoch, position), so on CPU
+the resumed steps repeat the uninterrupted run's losses. The checkpoint stores the manifest's fingerprint, and a
+resume onto changed data is refused unless allowed.
 
 This module is the loop; beside it are the run folder and its checkpoints (`train_folder`), the metrics log and
 plot (`train_metrics`) and the process's environment: DDP, RNG states, workers, signals (`train_env`).
@@ -16,6 +18,7 @@ writes checkpoints.
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -27,13 +30,14 @@ import torch.distributed as dist
 from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader
 
-from uoht_data.errors import TrainError
+from uoht_data.errors import CheckpointError, SamplingError, TrainError
 from uoht_data.manifest.load import load_manifest
 from uoht_data.pairs.config import PairConfig
 from uoht_data.pairs.dataset import PairDataset, collate_pairs
 from uoht_data.sampling import HybridSampler
 from uoht_data.tracker.checkpoint import (
     config_from_checkpoint,
+    fsync_folder,
     load_net_state,
     load_ostrack_checkpoint,
     load_pretrained_backbone,
@@ -52,7 +56,14 @@ from uoht_data.tracker.train_env import (
     seed_everything,
     set_rng_state,
 )
-from uoht_data.tracker.train_folder import check_resume, link_or_copy, open_run
+from uoht_data.tracker.train_folder import (
+    check_manifest,
+    check_resume,
+    epoch_checkpoint,
+    manifest_fingerprint,
+    open_run,
+    prune_epoch_checkpoints,
+)
 from uoht_data.tracker.train_metrics import LOSS_KEYS, MetricsLog, plot_losses, read_metrics, truncate_metrics
 
 
@@ -115,12 +126,16 @@ def _progress(enabled: bool, epochs: int) -> Any:
     )
 
 
-def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = False) -> TrainResult:
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = False,
+          allow_changed_manifest: bool = False) -> TrainResult:
     """Train (or, with `resume`, continue) the run in folder `out`; see the module docstring for what it writes.
 
     Returns when the configured epochs are done or after SIGINT/SIGTERM, which write a mid-epoch `last.pt`
-    first (`TrainResult.interrupted`). Config, run-folder and resume problems are `TrainError`s; data problems
-    are the manifest's and sources' own errors. `progress` shows a rich progress bar on rank 0.
+    first (`TrainResult.interrupted`). `out` is created with its parents; a folder that is not a uoht run's is
+    refused. A run stopped before its first checkpoint resumes from step 0. Config, run-folder and resume
+    problems are `TrainError`s, unreadable checkpoints `CheckpointError`s; data problems are the manifest's and
+    sources' own errors. `allow_changed_manifest` resumes even though the manifest's content changed. `progress`
+    shows a rich progress bar on rank 0.
     """
     config = config.resolved()
     out = Path(out).resolve()
@@ -131,16 +146,28 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
             check_resume(saved["extra"]["train_config"], config, out / "last.pt")
         if ctx.world_size > 1:
             dist.barrier()  # every rank has checked the run folder before rank 0 writes to it
-        return _Run(config, out, ctx, saved).run(progress)
+        return _Run(config, out, ctx, saved, allow_changed_manifest).run(progress)
     finally:
         if ctx.owns_group:
             dist.destroy_process_group()
 
 
+def _write_atomically(path: Path, text: str) -> None:
+    """Write a small text file so that a kill leaves the old content or the new, never a part."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with tmp.open("w", encoding="utf-8") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    fsync_folder(path.parent)
+
+
 class _Run:
     """One run's state in this process: model, optimiser, schedule, sampler, loader and position."""
 
-    def __init__(self, config: TrainConfig, out: Path, ctx: DistContext, saved: Mapping[str, Any] | None) -> None:
+    def __init__(self, config: TrainConfig, out: Path, ctx: DistContext, saved: Mapping[str, Any] | None,
+                 allow_changed_manifest: bool = False) -> None:
         self.config, self.out, self.ctx = config, out, ctx
         self.optim_cfg = config.optim()
         manifest = load_manifest(config.manifest)
@@ -152,6 +179,9 @@ class _Run:
         self.sampler = HybridSampler(manifest, config.samples_per_epoch, weights=config.weights, seed=config.seed,
                                      rank=ctx.rank, world_size=ctx.world_size,
                                      group_by=config.group_by)  # type: ignore[arg-type]
+        self.manifest_id = {"fingerprint": manifest_fingerprint(manifest, self.sampler.index),
+                            "sources": sorted(self.sampler.index.names)}
+        self.allow_changed_manifest = allow_changed_manifest
         mcfg = self.bare.cfg
         pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size)
         self.cuda = ctx.device.type == "cuda"
@@ -164,7 +194,15 @@ class _Run:
                              f"less than one batch of {config.batch_size} per process")
         self.epoch, self.batches_done, self.step = 1, 0, 0
         if saved is not None:
-            self._restore(saved["extra"], saved)
+            last = out / "last.pt"
+            check_manifest(saved["extra"].get("manifest", {}), self.manifest_id, last, allow_changed_manifest)
+            try:
+                self._restore(saved["extra"], saved)
+            except SamplingError:
+                raise
+            except (KeyError, IndexError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+                raise CheckpointError(f"its training state cannot be restored: {type(exc).__name__}: "
+                                      f"{str(exc).splitlines()[0] if str(exc) else ''}", last) from None
         self.model: torch.nn.Module = self.bare
         if ctx.world_size > 1:
             self.model = DistributedDataParallel(self.bare, device_ids=[ctx.device.index] if self.cuda else None)
@@ -195,7 +233,7 @@ class _Run:
         if extra["epoch_complete"]:
             self.epoch = int(extra["epoch"]) + 1
         else:
-            self.sampler.load_state_dict(extra["sampler"])
+            self.sampler.load_state_dict(extra["sampler"], check_index=not self.allow_changed_manifest)
             self.epoch = int(extra["epoch"])
             # Counted from the whole job's position, so that a resume on another world size starts right too.
             consumed = int(extra["sampler"]["consumed_global"])
@@ -206,8 +244,9 @@ class _Run:
         else:  # another world size: the run cannot repeat exactly anyway, so reseed per (seed, epoch, rank)
             seed_everything(hash((self.config.seed, self.epoch, self.ctx.rank)) % 2**63)
 
-    def save(self, path: Path, complete: bool) -> None:
-        """Write this run's state (rank 0; every rank contributes its RNG state)."""
+    def save(self, path: Path, complete: bool, weights_only: bool = False) -> None:
+        """Write this run's state durably (rank 0; every rank contributes its RNG state), or with `weights_only`
+        the weights, config and position alone (an epoch checkpoint, as OSTrack's released files)."""
         ctx = self.ctx
         states: list[object] = [None] * ctx.world_size
         if ctx.world_size > 1:
@@ -218,8 +257,12 @@ class _Run:
             extra = {"epoch": self.epoch, "batches_done": self.batches_done, "epoch_complete": complete,
                      "step": self.step, "rng": states, "world_size": ctx.world_size,
                      "sampler": self.sampler.state_dict(consumed=self.batches_done * self.config.batch_size),
-                     "train_config": dataclasses.asdict(self.config)}
-            save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra)
+                     "train_config": dataclasses.asdict(self.config), "manifest": self.manifest_id}
+            if weights_only:
+                extra = {k: extra[k] for k in ("epoch", "step", "epoch_complete", "train_config", "manifest")}
+                save_checkpoint(path, self.bare, extra=extra)
+            else:
+                save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra)
         if ctx.world_size > 1:
             dist.barrier()
 
@@ -262,7 +305,7 @@ class _Run:
         metrics = None
         if ctx.is_main:
             (out / "checkpoints").mkdir(parents=True, exist_ok=True)
-            (out / "config.toml").write_text(config_to_toml(config), encoding="utf-8")
+            _write_atomically(out / "config.toml", config_to_toml(config))
             truncate_metrics(out / "metrics.jsonl", self.step)
             metrics = MetricsLog(out / "metrics.jsonl")
         bar = _progress(progress and ctx.is_main, config.epochs)
@@ -277,10 +320,11 @@ class _Run:
                         self.save(out / "last.pt", complete=False)
                         break
                     self.scheduler.step()
-                    epoch_file = out / "checkpoints" / f"epoch_{self.epoch:04d}.pt"
-                    self.save(epoch_file, complete=True)
-                    if ctx.is_main:
-                        link_or_copy(epoch_file, out / "last.pt")
+                    self.save(out / "last.pt", complete=True)
+                    if self.epoch % config.save_every == 0 or self.epoch == config.epochs:
+                        self.save(epoch_checkpoint(out, self.epoch), complete=True, weights_only=True)
+                        if ctx.is_main:  # the new one is durable: only now may old ones go
+                            prune_epoch_checkpoints(out, config.keep_last)
                     last_done = self.epoch
                     self.epoch += 1
                     self.batches_done = 0

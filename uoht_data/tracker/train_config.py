@@ -35,8 +35,20 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "": ("manifest",),
     "model": ("size", "init_checkpoint", "pretrained_backbone"),
     "train": ("preset", "epochs", "samples_per_epoch", "batch_size", "num_workers", "lr", "seed", "ce_start_epoch",
-              "ce_warm_epochs", "device", "bf16", "max_minutes"),
+              "ce_warm_epochs", "device", "bf16", "max_minutes", "save_every", "keep_last"),
     "sampling": ("weights", "group_by"),
+}
+# Upper bounds, with why: (limit, reason) per field.
+LIMITS: dict[str, tuple[int, str]] = {
+    "samples_per_epoch": (10**8, "the sampler holds an epoch's stream in memory, about 50 bytes per sample (5 GB "
+                                 "at the limit)"),
+    "epochs": (9999, "epoch checkpoints are named epoch_NNNN.pt, four digits, so that they sort by epoch"),
+    "save_every": (9999, "epochs are at most 9999"),
+    "keep_last": (9999, "epochs are at most 9999"),
+    "num_workers": (256, "each DataLoader worker is a forked process"),
+    "seed": (2**63 - 1, "seeds are 64-bit signed integers (TOML's integer range)"),
+    "ce_start_epoch": (9999, "epochs are at most 9999"),
+    "ce_warm_epochs": (9999, "epochs are at most 9999"),
 }
 # Fields that fix the model and the sample stream: a resumed run must keep them (epochs, lr, workers may change).
 RESUME_FIXED = ("manifest", "size", "preset", "samples_per_epoch", "batch_size", "seed", "weights", "group_by")
@@ -70,6 +82,10 @@ class TrainConfig:
     weights: dict[str, float] | None = None  # None: the manifest spec's per-source weights (OSTrack DATASETS_RATIO)
     group_by: str = "source"  # OSTrack's sampler draws a dataset first, then a sequence
     max_minutes: float | None = None  # uoht's own: stop after the epoch in which this wall-clock budget runs out
+    # uoht's own: an epoch checkpoint (weights only, ~370 MB for base) every 10 epochs and after the last one, the
+    # newest 5 kept (0 keeps all): a 300-epoch base run keeps ~3 GB of checkpoints instead of ~330 GB.
+    save_every: int = 10
+    keep_last: int = 5
 
     def __post_init__(self) -> None:
         from uoht_data.tracker.model import TRACKER_SIZES  # torch: imported when a config is made, not with the CLI
@@ -80,10 +96,14 @@ class TrainConfig:
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: {', '.join(allowed)}")
         for name, low in (("epochs", 1), ("samples_per_epoch", 1), ("batch_size", 1), ("num_workers", 0),
-                          ("seed", 0), ("ce_start_epoch", 0), ("ce_warm_epochs", 0)):
+                          ("seed", 0), ("ce_start_epoch", 0), ("ce_warm_epochs", 0), ("save_every", 1),
+                          ("keep_last", 0)):
             value = getattr(self, name)
             if value is not None and value < low:
                 raise ValueError(f"{name} must be >= {low}, got {value}")
+            if value is not None and name in LIMITS and value > LIMITS[name][0]:
+                limit, why = LIMITS[name]
+                raise ValueError(f"{name} must be <= {limit}, got {value}: {why}")
         if self.max_minutes is not None and not (math.isfinite(self.max_minutes) and self.max_minutes > 0):
             raise ValueError(f"max_minutes must be a positive number, got {self.max_minutes}")
         if self.lr is not None and not (math.isfinite(self.lr) and self.lr > 0):
@@ -210,5 +230,5 @@ def _toml_value(value: object) -> str:
     raise TypeError(f"no TOML form for {type(value).__name__}")
 
 
-__all__ = ["PRESETS", "RESUME_FIXED", "SECTIONS", "TrainConfig", "coerce_field", "config_from_table",
+__all__ = ["LIMITS", "PRESETS", "RESUME_FIXED", "SECTIONS", "TrainConfig", "coerce_field", "config_from_table",
            "config_to_toml", "make_config"]

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from uoht_data.errors import TrainError
 from uoht_data.tracker.loss import LossWeights
 
 LOSS_KEYS = ("loss", "loss_focal", "loss_giou", "loss_l1", "iou")
@@ -28,21 +29,60 @@ class MetricsLog:
         self._file.close()
 
 
+def _complete_records(path: Path) -> list[tuple[dict[str, Any], bytes]]:
+    """The complete records of a metrics file with their raw lines.
+
+    A torn tail (the last write cut short by a kill, a full disk or a power loss: no newline, or bytes that do not
+    parse, such as the zeros a file system leaves) is dropped; a damaged line before a good one is a `TrainError`
+    naming its line number, since no crash leaves one there.
+    """
+    lines = path.read_bytes().split(b"\n")
+    entries: list[tuple[int, dict[str, Any] | None, bytes]] = []
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        record = None
+        if number < len(lines):  # the part after the last newline is always torn
+            try:
+                record = json.loads(line)
+            except ValueError:  # JSONDecodeError and UnicodeDecodeError both are
+                record = None
+            if record is not None and not (isinstance(record, dict) and isinstance(record.get("step"), int)):
+                raise TrainError("metrics line is not a record with an integer 'step'", path, number)
+        entries.append((number, record, line))
+    while entries and entries[-1][1] is None:
+        entries.pop()
+    damaged = next((number for number, record, _ in entries if record is None), None)
+    if damaged is not None:
+        raise TrainError("damaged metrics line before complete ones (not a torn tail)", path, damaged)
+    return [(record, line + b"\n") for _, record, line in entries if record is not None]
+
+
 def truncate_metrics(path: Path, last_step: int) -> None:
-    """Drop lines logged after the checkpoint being resumed (a hard kill can leave some), atomically."""
+    """Make the log end at the resumed checkpoint's step: drop a torn tail and the lines logged after the checkpoint
+    (a hard kill can leave some), keep every complete line up to it, once per step; atomically and durably."""
     if not path.is_file():
         return
-    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
-    kept = [line for line in lines if line.strip() and json.loads(line)["step"] <= last_step]
-    if len(kept) != len(lines):
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text("".join(kept), encoding="utf-8")
-        os.replace(tmp, path)
+    kept: list[bytes] = []
+    seen: set[int] = set()
+    for record, line in _complete_records(path):
+        if record["step"] <= last_step and record["step"] not in seen:
+            seen.add(record["step"])
+            kept.append(line)
+    content = b"".join(kept)
+    if content == path.read_bytes():
+        return
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with tmp.open("wb") as f:
+        f.write(content)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def read_metrics(path: str | Path) -> list[dict[str, Any]]:
-    """The records of a run's metrics.jsonl, in order."""
-    return [json.loads(line) for line in Path(path).read_text(encoding="utf-8").splitlines() if line.strip()]
+    """The records of a run's metrics.jsonl, in order (a torn last line, from a run cut short, is left out)."""
+    return [record for record, _ in _complete_records(Path(path))]
 
 
 def plot_losses(metrics: str | Path, png: str | Path) -> Path:
