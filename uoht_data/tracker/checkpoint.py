@@ -213,7 +213,10 @@ def load_ostrack_checkpoint(model: OSTrack, path: str | Path) -> LoadReport:
     the file with the right shape; extra file tensors are ignored and listed in the report.
     """
     path = Path(path)
-    return load_net_state(model, _state_dict_under(read_weights_file(path), "net", path), path)
+    content = read_weights_file(path)
+    if "format" in content:  # a uoht file: its stored config must be sound too, or the file is not what it claims
+        config_from_checkpoint(content, path)
+    return load_net_state(model, _state_dict_under(content, "net", path), path)
 
 
 def load_pretrained_backbone(model: OSTrack, path: str | Path) -> LoadReport:

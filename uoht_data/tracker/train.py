@@ -170,10 +170,10 @@ class _Run:
                  allow_changed_manifest: bool = False) -> None:
         self.config, self.out, self.ctx = config, out, ctx
         self.optim_cfg = config.optim()
+        seed_everything(config.seed + ctx.rank)
+        self.bare = self._build_model(saved)  # weights first: a bad file fails before the data is read
         manifest = load_manifest(config.manifest)
         self.source_names = list(manifest.info["sources"])
-        seed_everything(config.seed + ctx.rank)
-        self.bare = self._build_model(saved)
         self.optimizer = build_optimizer(self.bare, self.optim_cfg)
         self.scheduler = build_scheduler(self.optimizer, self.optim_cfg)
         self.sampler = HybridSampler(manifest, config.samples_per_epoch, weights=config.weights, seed=config.seed,
