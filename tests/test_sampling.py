@@ -211,6 +211,48 @@ def test_state_dict_resumes_mid_epoch_exactly(manifest: Manifest) -> None:
         HybridSampler(manifest, 60, seed=5, rank=0, world_size=2).load_state_dict(state)
 
 
+def test_malformed_sampler_states_are_sampling_errors(manifest: Manifest) -> None:
+    sampler = HybridSampler(manifest, 100, seed=5)
+    sampler.set_epoch(1)
+    good = sampler.state_dict(consumed=10)
+    cases = {
+        "consumed_global = -5": {**good, "consumed_global": -5},  # once yielded only the last 5 of 100 items
+        "more than the epoch's 100": {**good, "consumed_global": 101},
+        "consumed_global = 2.5": {**good, "consumed_global": 2.5},
+        "consumed_global = '10'": {**good, "consumed_global": "10"},
+        "epoch = -1": {**good, "epoch": -1},
+        "epoch = True": {**good, "epoch": True},
+        "lacks fingerprint": {k: v for k, v in good.items() if k != "fingerprint"},
+        "lacks epoch, consumed_global": {k: v for k, v in good.items() if k not in ("epoch", "consumed_global")},
+        "fingerprint = 7": {**good, "fingerprint": 7},
+        "not a dict": [1, 2],
+    }
+    for words, state in cases.items():
+        target = HybridSampler(manifest, 100, seed=5)
+        with pytest.raises(SamplingError, match=words.replace("(", r"\(")):
+            target.load_state_dict(state)  # type: ignore[arg-type]
+        assert (target.epoch, target._start) == (0, 0)  # nothing changed
+    resumed = HybridSampler(manifest, 100, seed=5)
+    resumed.load_state_dict(good)
+    assert len(list(resumed)) == 90
+    # A state onto changed data is refused, unless the caller accepts the change.
+    other = HybridSampler(manifest, 100, seed=5, weights={"a": 3})
+    with pytest.raises(SamplingError, match="fingerprint"):
+        other.load_state_dict(good)
+    other.load_state_dict(good, check_index=False)
+    assert len(list(other)) == 90
+
+
+def test_rank_and_world_size_must_be_integers_in_range(manifest: Manifest) -> None:
+    for rank, world, words in ((0.5, 2, "rank must be an integer"), (0, 2.5, "world_size must be an integer"),
+                               (True, 2, "rank must be an integer"), (2, 2, "0 <= rank < world_size"),
+                               (-1, 2, "0 <= rank < world_size"), (0, 0, "0 <= rank < world_size"),
+                               ("0", 1, "rank must be an integer")):
+        with pytest.raises(SamplingError, match=words):
+            HybridSampler(manifest, 10, rank=rank, world_size=world)  # type: ignore[arg-type]
+    assert len(HybridSampler(manifest, 10, rank=np.int64(1), world_size=np.int64(2))) == 5
+
+
 def test_empirical_shares_match_expected_and_the_balance_report(manifest: Manifest) -> None:
     n = 2_000_000
     sampler = HybridSampler(manifest, n, seed=11)

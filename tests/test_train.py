@@ -335,3 +335,18 @@ def test_dataclass_defaults_are_ostracks() -> None:
     assert (config.size, config.batch_size, config.samples_per_epoch) == ("base", 32, 60000)
     assert (optim.epochs, optim.lr, optim.lr_drop_epoch, optim.weight_decay) == (300, 4e-4, 240, 1e-4)
     assert dataclasses.replace(config, lr=1e-3).optim().lr == 1e-3
+
+
+def test_config_bounds_state_the_limit(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    for key, value, words in (("samples_per_epoch", 10**12, "samples_per_epoch must be <= 100000000, got "
+                                                            "1000000000000: the sampler holds an epoch's stream"),
+                              ("epochs", 10**5, "epochs must be <= 9999"), ("num_workers", 10**4, "<= 256"),
+                              ("save_every", 0, "save_every must be >= 1"), ("keep_last", -1, "keep_last must be >= 0"),
+                              ("seed", 2**64, "seed must be <= 9223372036854775807")):
+        with pytest.raises(TrainError, match=words) as info:
+            config_from_table({"manifest": "m", "train": {key: value}}, path)
+        assert info.value.path == path and "\n" not in str(info.value)
+    config = config_from_table({"manifest": "m", "train": {"save_every": 5, "keep_last": 0}}, path)
+    assert (config.save_every, config.keep_last) == (5, 0)
+    assert (TrainConfig(manifest="m").save_every, TrainConfig(manifest="m").keep_last) == (10, 5)
