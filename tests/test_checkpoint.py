@@ -49,7 +49,7 @@ def _resave(content: dict, path: Path) -> Path:
 
 def test_checkpoint_carries_a_checksum_that_round_trips(saved: Path) -> None:
     content = read_checkpoint(saved)
-    assert content["format"] == CHECKPOINT_FORMAT and len(str(content["checksum"])) == 32
+    assert content["format"] == CHECKPOINT_FORMAT and len(str(content["checksum"])) == 64
     assert content["checksum"] == payload_checksum(content)
     assert read_training_checkpoint(saved)["extra"] == {"epoch": 1, "step": 4}
     assert not [p for p in saved.parent.iterdir() if p.name.endswith(".tmp")]

@@ -17,6 +17,7 @@ import pickle
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -28,8 +29,9 @@ from uoht_data.tracker.model import OSTrack, TrackerConfig
 CHECKPOINT_FORMAT = "uoht-ostrack-2"
 # Older tags that still load (they have no checksum to verify).
 _LEGACY_FORMATS = ("uoht-ostrack-1",)
-# The payload digest: BLAKE2b, 128 bits (corruption detection, not a signature).
-_DIGEST_SIZE = 16
+# The payload digest: SHA-256 (the fastest of hashlib's on CPUs with SHA extensions; corruption detection, not a
+# signature: anyone can recompute it).
+_DIGEST = "sha256"
 # What torch.save writes: a zip archive; files from torch < 1.6 are a bare pickle (protocol 2 opcode first).
 _ZIP_MAGIC, _PICKLE_MAGIC = b"PK\x03\x04", b"\x80"
 # Template / search position embeddings that MAE files do not have: derived from its 14x14 `pos_embed`.
@@ -115,7 +117,7 @@ def read_weights_file(path: str | Path) -> dict[str, object]:
     return content
 
 
-def _update_digest(digest: "hashlib._Hash", key: str, value: object) -> None:
+def _update_digest(digest: Any, key: str, value: object) -> None:
     """Feed one entry into the digest: tensors by dtype, shape and bytes; containers in key order; scalars by repr."""
     if isinstance(value, Tensor):
         tensor = value.detach().cpu().contiguous()
@@ -134,8 +136,8 @@ def _update_digest(digest: "hashlib._Hash", key: str, value: object) -> None:
 
 
 def payload_checksum(content: Mapping[str, object]) -> str:
-    """The checksum a uoht checkpoint stores: BLAKE2b over every entry but `checksum` itself."""
-    digest = hashlib.blake2b(digest_size=_DIGEST_SIZE)
+    """The checksum a uoht checkpoint stores: SHA-256 over every entry but `checksum` itself (hex)."""
+    digest = hashlib.new(_DIGEST)
     for key in sorted(k for k in content if k != "checksum"):
         _update_digest(digest, str(key), content[key])
     return digest.hexdigest()
