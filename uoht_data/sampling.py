@@ -25,7 +25,7 @@ from uoht_data.manifest.load import Manifest
 
 GroupBy = Literal["source", "domain", "class"]
 GROUP_COLUMNS: dict[str, str] = {"source": "source", "domain": "domain", "class": "class_name"}
-NO_CLASS = "(no class)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
+NO_CLASS = "(unlabelled)"  # the class group of rows whose dataset has no class (TrackingNet without a class map)
 STATE_VERSION = 1
 # The keys of a sampler state and their kinds (ints are >= 0).
 _STATE_KEYS: dict[str, type] = {"version": int, "epoch": int, "consumed_global": int, "seed": int,
