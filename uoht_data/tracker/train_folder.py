@@ -185,6 +185,8 @@ def check_manifest(saved: Mapping[str, object], current: Mapping[str, object], p
     `saved` and `current` are `{"fingerprint", "sources"}`; a checkpoint from before fingerprints were stored has
     none and is let through.
     """
+    if not isinstance(saved, Mapping):
+        raise CheckpointError(f"training state has extra['manifest'] = {saved!r:.60}, expected a dict", path)
     stored = saved.get("fingerprint")
     if allow or stored is None or stored == current["fingerprint"]:
         return
