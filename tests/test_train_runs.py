@@ -107,12 +107,15 @@ def test_killed_after_a_checkpoint_with_a_torn_metrics_line_resumes_exactly(scen
     assert step in (4, 8)
     with (out / "metrics.jsonl").open("ab") as f:  # a write cut short by a full disk or a power loss
         f.write(b'{"epoch": 2, "step": 7, "batch": 3, "loss": 0.41')
+    stale = out / "checkpoints" / ".epoch_0002.pt.4242.tmp"  # what a kill inside a checkpoint write leaves
+    stale.write_bytes(b"PK\x03\x04 half a checkpoint")
     with pytest.raises(TrainError):  # a torn line is no licence to start over
         train(TrainConfig(manifest=str(scene / "manifest"), epochs=3, **RUN), out)
     train(TrainConfig(manifest=str(scene / "manifest"), epochs=3, **RUN), out, resume=True)
     assert [r["step"] for r in read_metrics(out / "metrics.jsonl")] == list(range(1, 13))  # each step once
     np.testing.assert_allclose(_losses(out), reference, rtol=0, atol=1e-5)
     assert (out / "metrics.jsonl").read_bytes().endswith(b"}\n")
+    assert not stale.exists() and not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
 
 
 def test_damaged_metrics_line_before_complete_ones_names_the_line(tmp_path: Path) -> None:

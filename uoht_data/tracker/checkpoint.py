@@ -89,7 +89,7 @@ def _check_file_kind(path: Path) -> None:
 def read_weights_file(path: str | Path) -> dict[str, object]:
     """`torch.load(path, weights_only=True)` on CPU, with unreadable or unsafe files as `CheckpointError`.
 
-    A uoht checkpoint (one with a `format` tag) has its payload checksum verified here, so every reader of it
+    A uoht checkpoint (a `format` tag "uoht-...") has its payload checksum verified here, so every reader of it
     (evaluation, `--init-checkpoint`, `--resume`) refuses a damaged file.
     """
     path = Path(path)
@@ -112,7 +112,7 @@ def read_weights_file(path: str | Path) -> dict[str, object]:
         raise CheckpointError(f"cannot read weights (damaged or truncated file?): {_first_line(exc)}", path) from exc
     if not isinstance(content, dict):
         raise CheckpointError(f"expected a dict at the top of the file, found {type(content).__name__}", path)
-    if "format" in content:
+    if str(content.get("format", "")).startswith("uoht-"):
         _verify_checksum(content, path)
     return content
 
@@ -216,7 +216,7 @@ def load_ostrack_checkpoint(model: OSTrack, path: str | Path) -> LoadReport:
     """
     path = Path(path)
     content = read_weights_file(path)
-    if "format" in content:  # a uoht file: its stored config must be sound too, or the file is not what it claims
+    if str(content.get("format", "")).startswith("uoht-"):  # a uoht file: its stored config must be sound too
         config_from_checkpoint(content, path)
     return load_net_state(model, _state_dict_under(content, "net", path), path)
 

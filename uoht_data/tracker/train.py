@@ -63,6 +63,7 @@ from uoht_data.tracker.train_folder import (
     manifest_fingerprint,
     open_run,
     prune_epoch_checkpoints,
+    remove_stale_temp_files,
 )
 from uoht_data.tracker.train_metrics import LOSS_KEYS, MetricsLog, plot_losses, read_metrics, truncate_metrics
 
@@ -304,6 +305,7 @@ class _Run:
         metrics = None
         if ctx.is_main:
             (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+            remove_stale_temp_files(out)
             _write_atomically(out / "config.toml", config_to_toml(config))
             truncate_metrics(out / "metrics.jsonl", self.step)
             metrics = MetricsLog(out / "metrics.jsonl")

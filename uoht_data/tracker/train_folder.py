@@ -80,6 +80,18 @@ def prune_epoch_checkpoints(out: Path, keep_last: int) -> list[Path]:
     return old
 
 
+def remove_stale_temp_files(out: Path) -> list[Path]:
+    """Delete the temporary files of atomic writes that a kill mid-write left (a base `last.pt` one is 1.1 GB).
+
+    Call it on rank 0 before the run writes anything: no write of this run can be in flight then.
+    """
+    stale = [p for folder in (out, out / CHECKPOINTS) if folder.is_dir() for p in folder.iterdir()
+             if _TEMP_FILE.fullmatch(p.name) and p.is_file()]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return stale
+
+
 def _file_above(out: Path) -> Path | None:
     """The nearest existing ancestor of `out` when it is a file (then no folder can be made there)."""
     for parent in out.parents:
@@ -198,4 +210,4 @@ def check_manifest(saved: Mapping[str, object], current: Mapping[str, object], p
 
 __all__ = ["CHECKPOINTS", "RUN_FILES", "RunFolder", "check_extra", "check_manifest", "check_resume",
            "epoch_checkpoint", "epoch_checkpoints", "inspect_run_folder", "manifest_fingerprint", "open_run",
-           "prune_epoch_checkpoints"]
+           "prune_epoch_checkpoints", "remove_stale_temp_files"]
