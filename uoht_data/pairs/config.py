@@ -3,6 +3,8 @@
 import math
 from dataclasses import dataclass
 
+from uoht_data.pairs.crop import DEFAULT_CROP_CONVENTION, check_convention
+
 PAIRINGS = ("uoht", "ostrack")
 ROTATED_BOXES = ("ellipse", "corners")
 
@@ -28,6 +30,13 @@ class PairConfig:
       follows a rounded target (fish, divers) without the corners' box inflation; "corners" is the alternative.
     - Rotation and flip turn the crop window inside the source image (one warp), so a rotated crop's corners
       hold real pixels where the image has them rather than the crop's own zero padding.
+    - `crop_convention` (`uoht_data.pairs.crop`): "exact" centres every crop on its box exactly; "ostrack" cuts
+      and labels as OSTrack does, pixel for pixel with the augmentations off. Under "ostrack" a flip mirrors the
+      finished crop (OSTrack's per-crop flip; its joint flip of the whole frames lands within the crop's origin
+      rounding of it) and a rotation turns the finished crop, whose own zero padding then fills the corners.
+    - `reduced_decode` = None follows the convention: on for "exact", off for "ostrack" (OSTrack decodes at full
+      resolution, and only that is pixel-exact); True under "ostrack" warps the same window from the reduced
+      decode, so boxes are unchanged and pixels differ by resampling.
     """
 
     # Crops (OSTrack DATA.TEMPLATE / DATA.SEARCH).
@@ -70,9 +79,11 @@ class PairConfig:
     # Engineering (uoht's own).
     max_redraws: int = 20  # draws per sequence before another sequence of the same source is taken
     max_sequence_redraws: int = 10  # sequences tried before the sample fails with a ManifestError
-    reduced_decode: bool = True  # decode JPEGs at 1/2, 1/4 or 1/8 when every crop is downscaled that much
+    reduced_decode: bool | None = None  # decode JPEGs at 1/2, 1/4 or 1/8 when every crop is downscaled that much
+    crop_convention: str = DEFAULT_CROP_CONVENTION  # "exact" | "ostrack", see above and docs/training.md
 
     def __post_init__(self) -> None:
+        check_convention(self.crop_convention)
         if self.rotated_box not in ROTATED_BOXES:
             raise ValueError(f"rotated_box = {self.rotated_box!r}; allowed: {', '.join(ROTATED_BOXES)}")
         if self.search_size % self.stride:
@@ -83,6 +94,11 @@ class PairConfig:
                 raise ValueError(f"{name} = {getattr(self, name)} is not a probability")
         if self.max_redraws < 1 or self.max_sequence_redraws < 1:
             raise ValueError("max_redraws and max_sequence_redraws must be >= 1")
+
+    @property
+    def decode_reduced(self) -> bool:
+        """Whether JPEGs may be decoded reduced: `reduced_decode`, or when unset, the convention's default."""
+        return self.crop_convention == "exact" if self.reduced_decode is None else self.reduced_decode
 
     @property
     def feat_size(self) -> int:

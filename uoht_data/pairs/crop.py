@@ -1,8 +1,17 @@
-"""Where a pair is cut: OSTrack's jittered square crop, with resize, flip and rotation folded into one affine warp.
+"""Where a pair is cut: OSTrack's jittered square crop, in one of two crop conventions (training and tracking alike).
 
 Coordinates are continuous image coordinates (pixel i spans [i, i + 1]), as in `uoht_data.tracker.inference`;
-`warp` converts to OpenCV's pixel-centre convention. The same 2x3 matrix moves the image, the box and the
-padding mask, so they cannot disagree.
+`warp` converts to OpenCV's pixel-centre convention.
+
+- "exact": the crop is centred on the box exactly; resize, flip and rotation are one affine warp, and the same
+  2x3 matrix moves the image, the box and the padding mask, so they cannot disagree.
+- "ostrack": OSTrack's `sample_target` and `transform_image_to_crop`, re-implemented from their formulas. The crop
+  origin is rounded, x1 = round(cx - side / 2) (Python's round, half to even); the frame is sliced, zero-padded
+  and `cv2.resize`d; the padding on the right and bottom starts one pixel early (OSTrack's x2_pad = x2 - W + 1:
+  the crop never sees the frame's last column and row). Box labels are taken about the unrounded centre,
+  c' = out * (c - cx) / side + (out - 1) / 2, so they sit off the pixels by 0.5 - out / side * (rounding)
+  crop pixels. A flip or rotation then turns the finished crop about its centre (the crop's own zero padding
+  fills the corners) and the box with it; a flip alone is OSTrack's per-crop mirror, x' = out - x - w.
 """
 
 import math
@@ -11,13 +20,27 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+CROP_CONVENTIONS = ("ostrack", "exact")
+# The one place the convention of new training runs (and of trackers built without a checkpoint) is chosen;
+# docs/training.md gives the measurement behind it. Checkpoints record theirs, so evaluation follows the weights.
+DEFAULT_CROP_CONVENTION = "exact"
+
+
+def check_convention(convention: str) -> str:
+    """`convention` if it is one of `CROP_CONVENTIONS`, else ValueError naming the allowed ones."""
+    if convention not in CROP_CONVENTIONS:
+        raise ValueError(f"crop convention {convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}")
+    return convention
+
 
 @dataclass(frozen=True)
 class CropWindow:
-    """A square window of `side` source pixels centred on (cx, cy), turned and mirrored, resized to `out_size`.
+    """A square window of `side` source pixels about (cx, cy), turned and mirrored, resized to `out_size`.
 
     Flip is a mirror about the window's vertical centre line, then `angle` (degrees) turns the result
     counter-clockwise as displayed, about the window centre: the order in which the paper augments a crop.
+    (cx, cy) is the centre asked for (the jittered box's); under "ostrack" the pixels are cut from the rounded
+    `origin` and flip and rotation act on the finished crop (`turn`), see the module docstring.
     """
 
     cx: float
@@ -26,16 +49,67 @@ class CropWindow:
     out_size: int
     hflip: bool = False
     angle: float = 0.0
+    convention: str = "exact"
+
+    def __post_init__(self) -> None:
+        check_convention(self.convention)
+
+    @property
+    def turned(self) -> bool:
+        return self.hflip or self.angle != 0.0
+
+    def origin(self) -> tuple[float, float]:
+        """Top-left source corner of the cut: cx - side / 2 ("exact"), rounded to a whole pixel ("ostrack")."""
+        x1, y1 = self.cx - 0.5 * self.side, self.cy - 0.5 * self.side
+        return (float(round(x1)), float(round(y1))) if self.convention == "ostrack" else (x1, y1)
 
     def matrix(self, reduce: int = 1) -> np.ndarray:
-        """2x3 affine from continuous source coordinates to crop coordinates; `reduce` = source decoded 1/reduce."""
-        theta = math.radians(self.angle)
-        c, s = math.cos(theta), math.sin(theta)
-        # y points down, so [[c, s], [-s, c]] turns counter-clockwise on screen (OpenCV's getRotationMatrix2D).
-        linear = (self.out_size / self.side) * np.array([[c, s], [-s, c]]) @ np.diag([-1.0 if self.hflip else 1.0,
-                                                                                      1.0])
-        offset = 0.5 * self.out_size - linear @ np.array([self.cx, self.cy])
-        return np.concatenate([linear * reduce, offset[:, None]], axis=1)
+        """2x3 affine from continuous source coordinates to the cut's crop coordinates; source decoded 1/reduce.
+
+        "exact": resize, flip and rotation in one. "ostrack": the resize of the rounded window only (OpenCV's
+        resize samples pixel centres, so its continuous map is u = out / side * (X - x1)); `turn` follows.
+        """
+        if self.convention == "ostrack":
+            x1, y1 = self.origin()
+            return _affine(self.side, self.out_size, x1 + 0.5 * self.side, y1 + 0.5 * self.side, False, 0.0, reduce)
+        return _affine(self.side, self.out_size, self.cx, self.cy, self.hflip, self.angle, reduce)
+
+    def turn(self) -> np.ndarray | None:
+        """2x3 affine that mirrors / turns the finished "ostrack" crop about its centre; None when there is none
+        (always None under "exact", where the warp does it)."""
+        if self.convention != "ostrack" or not self.turned:
+            return None
+        half = 0.5 * self.out_size
+        return _affine(self.out_size, self.out_size, half, half, self.hflip, self.angle, 1)
+
+    def box_matrix(self) -> np.ndarray:
+        """2x3 affine from source coordinates to the box label's crop coordinates (`transform_box`).
+
+        "exact": the pixels' own map. "ostrack": OSTrack's label, c' = out / side * (c - cx) + (out - 1) / 2 about
+        the unrounded centre, then `turn`.
+        """
+        if self.convention != "ostrack":
+            return self.matrix()
+        scale = self.out_size / self.side
+        offset = 0.5 * (self.out_size - 1) - scale * np.array([self.cx, self.cy])
+        label = np.array([[scale, 0.0, offset[0]], [0.0, scale, offset[1]]])
+        turn = self.turn()
+        return label if turn is None else _compose(turn, label)
+
+
+def _affine(side: float, out_size: int, cx: float, cy: float, hflip: bool, angle: float, reduce: int) -> np.ndarray:
+    """Source (decoded 1/reduce) -> crop: scale out/side about (cx, cy) to the crop centre, mirrored, then turned."""
+    theta = math.radians(angle)
+    c, s = math.cos(theta), math.sin(theta)
+    # y points down, so [[c, s], [-s, c]] turns counter-clockwise on screen (OpenCV's getRotationMatrix2D).
+    linear = (out_size / side) * np.array([[c, s], [-s, c]]) @ np.diag([-1.0 if hflip else 1.0, 1.0])
+    offset = 0.5 * out_size - linear @ np.array([cx, cy])
+    return np.concatenate([linear * reduce, offset[:, None]], axis=1)
+
+
+def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
+    """The 2x3 affine `outer` after `inner`."""
+    return np.concatenate([outer[:, :2] @ inner[:, :2], (outer[:, :2] @ inner[:, 2] + outer[:, 2])[:, None]], axis=1)
 
 
 def crop_side(w: float, h: float, factor: float) -> int:
@@ -44,7 +118,7 @@ def crop_side(w: float, h: float, factor: float) -> int:
 
 
 def jittered_window(box: np.ndarray, factor: float, out_size: int, scale_jitter: float, center_jitter: float,
-                    rng: np.random.Generator) -> CropWindow:
+                    rng: np.random.Generator, convention: str = DEFAULT_CROP_CONVENTION) -> CropWindow:
     """OSTrack's jitter: w, h each scaled by exp(N(0, 1) * scale_jitter), the centre moved by
     U(-0.5, 0.5) * center_jitter * sqrt(w' h') on each axis, side = ceil(sqrt(w' h') * factor).
 
@@ -58,7 +132,7 @@ def jittered_window(box: np.ndarray, factor: float, out_size: int, scale_jitter:
         reach = center_jitter * math.sqrt(max(w * h, 0.0))
         dx, dy = (rng.random(2) - 0.5) * reach
         cx, cy = cx + dx, cy + dy
-    return CropWindow(cx=cx, cy=cy, side=crop_side(w, h, factor), out_size=out_size)
+    return CropWindow(cx=cx, cy=cy, side=crop_side(w, h, factor), out_size=out_size, convention=convention)
 
 
 def reduction(windows: list[CropWindow], allowed: tuple[int, ...] = (8, 4, 2)) -> int:
@@ -74,6 +148,61 @@ def warp(image: np.ndarray, matrix: np.ndarray, out_size: int) -> np.ndarray:
     cv_matrix = np.concatenate([linear, (linear @ np.array([0.5, 0.5]) + offset - 0.5)[:, None]], axis=1)
     return cv2.warpAffine(image, cv_matrix, (out_size, out_size), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def ostrack_cut(image: np.ndarray, x1: int, y1: int, side: int, out_size: int) -> np.ndarray:
+    """OSTrack's crop pixels: frame[y1:y1+side, x1:x1+side] with zeros outside, `cv2.resize`d to out_size.
+
+    Zero padding starts at the frame's last column and row, not after them (OSTrack's x2_pad = x2 - W + 1), so
+    the slice is taken from the frame without them. A window that holds none of those pixels is all zeros.
+    """
+    height, width = image.shape[0] - 1, image.shape[1] - 1
+    left, top = max(0, -x1), max(0, -y1)
+    right, bottom = max(0, x1 + side - width), max(0, y1 + side - height)
+    if left + right >= side or top + bottom >= side:
+        return np.zeros((out_size, out_size, *image.shape[2:]), dtype=image.dtype)
+    inner = image[y1 + top : y1 + side - bottom, x1 + left : x1 + side - right]
+    if left or top or right or bottom:
+        inner = cv2.copyMakeBorder(inner, top, bottom, left, right, cv2.BORDER_CONSTANT, value=0)
+    return cv2.resize(inner, (out_size, out_size), interpolation=cv2.INTER_LINEAR)
+
+
+def cut(image: np.ndarray, window: CropWindow, reduce: int = 1) -> np.ndarray:
+    """The crop of `window` from `image` (decoded 1/`reduce`): "exact" one warp; "ostrack" `ostrack_cut` at full
+    resolution (a warp of the same window from a reduced decode), then `turn`."""
+    if window.convention != "ostrack":
+        return warp(image, window.matrix(reduce), window.out_size)
+    if reduce == 1:
+        x1, y1 = window.origin()
+        crop = ostrack_cut(image, int(x1), int(y1), int(window.side), window.out_size)
+    else:
+        crop = warp(image, window.matrix(reduce), window.out_size)
+    turn = window.turn()
+    if turn is None:
+        return crop
+    if window.angle == 0.0:
+        return cv2.flip(crop, 1)  # a mirror alone: exact, no resampling
+    return warp(crop, turn, window.out_size)
+
+
+def cut_mask(window: CropWindow, image_hw: tuple[int, int], reduce: int = 1) -> np.ndarray:
+    """`padding_mask` of the crop `cut` makes: True where a crop pixel's centre falls outside what it was cut from
+    ("ostrack" at full resolution: the frame without its last column and row), turned with the crop."""
+    height, width = image_hw
+    if window.convention == "ostrack" and reduce == 1:
+        height, width = height - 1, width - 1
+    mask = padding_mask(window.matrix(reduce), (height, width), window.out_size)
+    turn = window.turn()
+    if turn is None:
+        return mask
+    if window.angle == 0.0:
+        return np.ascontiguousarray(mask[:, ::-1])
+    # Pixel-centre form of `turn` (as in `warp`); outside the unturned crop is padding too.
+    linear, offset = turn[:, :2], turn[:, 2]
+    cv_matrix = np.concatenate([linear, (linear @ np.array([0.5, 0.5]) + offset - 0.5)[:, None]], axis=1)
+    turned = cv2.warpAffine(mask.astype(np.uint8), cv_matrix, (window.out_size, window.out_size),
+                            flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=1)
+    return turned.astype(bool)
 
 
 def transform_box(box: np.ndarray, matrix: np.ndarray, rotated_box: str = "ellipse") -> np.ndarray:
@@ -111,4 +240,5 @@ def padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -
     return mask
 
 
-__all__ = ["CropWindow", "crop_side", "jittered_window", "padding_mask", "reduction", "transform_box", "warp"]
+__all__ = ["CROP_CONVENTIONS", "DEFAULT_CROP_CONVENTION", "CropWindow", "check_convention", "crop_side", "cut",
+           "cut_mask", "jittered_window", "ostrack_cut", "padding_mask", "reduction", "transform_box", "warp"]

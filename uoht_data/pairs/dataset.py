@@ -31,7 +31,7 @@ from uoht_data.errors import ManifestError, SourceError
 from uoht_data.manifest.load import Manifest
 from uoht_data.pairs.augment import OstrackDraw, Photometric, UohtDraw, draw_ostrack, draw_uoht
 from uoht_data.pairs.config import PAIRINGS, PairConfig
-from uoht_data.pairs.crop import CropWindow, jittered_window, padding_mask, reduction, transform_box, warp
+from uoht_data.pairs.crop import CropWindow, cut, cut_mask, jittered_window, reduction, transform_box
 from uoht_data.tracker.loss import centre_heatmap
 
 _REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4,
@@ -143,9 +143,9 @@ class PairDataset(Dataset):
         t, s = frames
         draw: UohtDraw | OstrackDraw = draw_uoht(rng, cfg) if pairing == "uoht" else draw_ostrack(rng, cfg)
         twin = jittered_window(boxes[t], cfg.template_factor, cfg.template_size, cfg.template_scale_jitter,
-                               cfg.template_center_jitter, rng)
+                               cfg.template_center_jitter, rng, cfg.crop_convention)
         swin = jittered_window(boxes[s], cfg.search_factor, cfg.search_size, cfg.search_scale_jitter,
-                               cfg.search_center_jitter, rng)
+                               cfg.search_center_jitter, rng, cfg.crop_convention)
         if twin.side < 1 or swin.side < 1:
             return "crop_empty"
         if isinstance(draw, UohtDraw):
@@ -153,7 +153,7 @@ class PairDataset(Dataset):
         else:
             twin = replace(twin, hflip=draw.template_mirrored)
             swin = replace(swin, hflip=draw.search_mirrored)
-        search_box = transform_box(boxes[s], swin.matrix(), cfg.rotated_box) / cfg.search_size
+        search_box = transform_box(boxes[s], swin.box_matrix(), cfg.rotated_box) / cfg.search_size
         centre = search_box[:2] + 0.5 * search_box[2:]
         if not ((centre >= 0) & (centre < 1)).all():
             return "box_outside_crop"
@@ -163,7 +163,7 @@ class PairDataset(Dataset):
         search_crop, search_mask = self._cut(row, s, swin, [twin, swin] if t == s else [swin], cache)
         if search_mask.all():
             return "search_all_padding"
-        template_box = transform_box(boxes[t], twin.matrix(), cfg.rotated_box) / cfg.template_size
+        template_box = transform_box(boxes[t], twin.box_matrix(), cfg.rotated_box) / cfg.template_size
         if isinstance(draw, UohtDraw):
             search_crop = self.photometric.uoht_search(search_crop, draw, rng)
             brightness = (1.0, 1.0)
@@ -202,13 +202,12 @@ class PairDataset(Dataset):
         """RGB uint8 crop and padding mask of `window` on `frame`, decoded once at the reduction all of
         `sharing` (the windows cut from this frame) allow."""
         path = self.manifest.frame_path(row, frame)
-        reduce = reduction(list(sharing)) if self.config.reduced_decode and path.suffix in _JPEG_SUFFIXES else 1
+        reduce = reduction(list(sharing)) if self.config.decode_reduced and path.suffix in _JPEG_SUFFIXES else 1
         image = cache.get((frame, reduce))
         if image is None:
             image = cache[(frame, reduce)] = _read(path, reduce)
-        matrix = window.matrix(reduce)
-        crop = cv2.cvtColor(warp(image, matrix, window.out_size), cv2.COLOR_BGR2RGB)
-        return crop, padding_mask(matrix, image.shape[:2], window.out_size)
+        crop = cv2.cvtColor(cut(image, window, reduce), cv2.COLOR_BGR2RGB)
+        return crop, cut_mask(window, image.shape[:2], reduce)
 
     def _to_tensor(self, crop: np.ndarray, brightness: float) -> torch.Tensor:
         """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std.
