@@ -27,6 +27,10 @@ def eval_command(
     sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or unreadable, "
                                                     "instead of failing.")] = False,
+    crop_convention: Annotated[str | None, typer.Option(help="Crops cut as OSTrack does (ostrack) or centred "
+                                                             "exactly (exact); default: the one the checkpoint "
+                                                             "was trained with (ostrack for OSTrack's files).")
+                               ] = None,
 ) -> None:
     """Track each sequence of the benchmark under ROOT from its first ground-truth box; write results to OUT.
 
@@ -35,14 +39,22 @@ def eval_command(
     """
     # torch is imported here, not with the app, so that the other commands start fast.
     from uoht_data.evaluation.track import evaluate_benchmark, resolve_device
-    from uoht_data.tracker.checkpoint import tracker_from_checkpoint
+    from uoht_data.pairs.convention import CROP_CONVENTIONS
+    from uoht_data.tracker.checkpoint import RECORDED, load_tracker
 
     errors = Console(stderr=True, soft_wrap=True)  # one line per message, however long
     names = None if sequences is None else [n.strip() for n in sequences.split(",") if n.strip()]
     settings = MBPPConfig(candidates=candidates) if mbpp else None
     device = resolve_device()
     try:
-        model = tracker_from_checkpoint(checkpoint)
+        if crop_convention is not None and crop_convention not in CROP_CONVENTIONS:
+            raise typer.BadParameter(f"{crop_convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}",
+                                     param_hint="--crop-convention")
+        model, trained = load_tracker(checkpoint)
+        if crop_convention is None and trained.origin != RECORDED:
+            errors.print(f"{checkpoint}: {trained.origin}, no crop convention recorded: cropping as "
+                         f"'{trained.name}' (set --crop-convention to change)", highlight=False, markup=False)
+        convention = crop_convention or trained.name
         bench = load_benchmark(benchmark)
         wanted = bench.names() if names is None else names
         total = sum(bench.info(name).length for name in wanted)
@@ -51,7 +63,7 @@ def eval_command(
             task = progress.add_task(f"tracking on {device}", total=total)
             report = evaluate_benchmark(model, bench, root, out, mbpp=settings, names=wanted,
                                         skip_missing=skip_missing, device=device,
-                                        on_frame=lambda: progress.advance(task))
+                                        on_frame=lambda: progress.advance(task), crop_convention=convention)
     except UohtError as exc:
         errors.print(f"[red]error:[/] {exc}", highlight=False)
         raise typer.Exit(2) from None

@@ -44,6 +44,8 @@ def train_command(
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast on CUDA.")] = None,
     max_minutes: Annotated[float | None, typer.Option(help="Stop after the epoch in which this wall-clock budget "
                                                            "(minutes) runs out.")] = None,
+    crop_convention: Annotated[str | None, typer.Option(help="Training crops: exact | ostrack (as OSTrack cuts "
+                                                             "them; for fine-tuning OSTrack's weights).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train the bundled OSTrack on a manifest's hybrid stream; flags override the config's keys.
@@ -60,7 +62,7 @@ def train_command(
             "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
             "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
             "device": device, "bf16": bf16, "max_minutes": max_minutes, "init_checkpoint": init_checkpoint,
-            "pretrained_backbone": pretrained_backbone,
+            "pretrained_backbone": pretrained_backbone, "crop_convention": crop_convention,
             "weights": None if weights is None else parse_weights(weights),
         }
         overrides = {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in overrides.items()}

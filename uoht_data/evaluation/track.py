@@ -23,6 +23,7 @@ import torch
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import Benchmark, BenchmarkSequence
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates
+from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION
 from uoht_data.tracker.inference import Tracker, TrackingParams
 from uoht_data.tracker.model import OSTrack
 
@@ -56,9 +57,10 @@ def resolve_device(device: str | None = None) -> str:
     return "cuda" if torch.cuda.is_available() else "cpu"
 
 
-def tracking_params(model: OSTrack) -> TrackingParams:
-    """OSTrack's test-time settings with the crop sizes the model was built for."""
-    return TrackingParams(template_size=model.cfg.template_size, search_size=model.cfg.search_size)
+def tracking_params(model: OSTrack, crop_convention: str = DEFAULT_CROP_CONVENTION) -> TrackingParams:
+    """OSTrack's test-time settings with the crop sizes the model was built for, cut in `crop_convention`."""
+    return TrackingParams(template_size=model.cfg.template_size, search_size=model.cfg.search_size,
+                          crop_convention=crop_convention)
 
 
 def _to_numpy(value: object) -> np.ndarray:
@@ -199,19 +201,21 @@ def evaluate_benchmark(
     skip_missing: bool = False,
     device: str | None = None,
     on_frame: Callable[[], None] | None = None,
+    crop_convention: str = DEFAULT_CROP_CONVENTION,
 ) -> EvalReport:
     """Track every sequence (or `names`) of `benchmark` under `root`, writing results and timing.json to `out`.
 
     A sequence missing from `root`, with frames and ground truth of different lengths or an unreadable frame
     raises BenchmarkError naming it; with `skip_missing` it is left out (no result file) and listed in
-    `EvalReport.skipped`. `on_frame` is called after each frame (progress bars).
+    `EvalReport.skipped`. `on_frame` is called after each frame (progress bars). Crops are cut in
+    `crop_convention`: pass the one the weights were trained with (`checkpoint.load_tracker` reads it).
     """
     root, out = Path(root), Path(out)
     wanted = benchmark.names() if names is None else list(names)
     for name in wanted:
         benchmark.info(name)  # an unknown name fails before any tracking
     device = resolve_device(device)
-    tracker = Tracker(model, tracking_params(model), device=device)
+    tracker = Tracker(model, tracking_params(model, crop_convention), device=device)
     out.mkdir(parents=True, exist_ok=True)
     runs: list[SequenceRun] = []
     skipped: dict[str, str] = {}

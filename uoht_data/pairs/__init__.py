@@ -1,6 +1,7 @@
 """Pair synthesis: template/search training pairs from detection images (UOHT) and from videos (OSTrack).
 
-config.py: `PairConfig` (defaults cited from OSTrack and the paper); crop.py: the jittered crop as one affine warp,
-with its box and padding-mask transforms; augment.py: both recipes' augmentation draws and the albumentations
-photometric steps; dataset.py: `PairDataset` and `collate_pairs`; preview.py: a contact sheet of pairs.
+config.py: `PairConfig` (defaults cited from OSTrack and the paper); convention.py: the crop convention ("exact" |
+"ostrack"), chosen once; crop.py: the jittered crop in either convention, with its box and padding-mask
+transforms; augment.py: both recipes' augmentation draws and the albumentations photometric steps; dataset.py:
+`PairDataset` and `collate_pairs`; preview.py: a contact sheet of pairs.
 """

@@ -3,7 +3,7 @@
 import math
 from dataclasses import dataclass
 
-from uoht_data.pairs.crop import DEFAULT_CROP_CONVENTION, check_convention
+from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION, check_convention
 
 PAIRINGS = ("uoht", "ostrack")
 ROTATED_BOXES = ("ellipse", "corners")

@@ -20,17 +20,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-CROP_CONVENTIONS = ("ostrack", "exact")
-# The one place the convention of new training runs (and of trackers built without a checkpoint) is chosen;
-# docs/training.md gives the measurement behind it. Checkpoints record theirs, so evaluation follows the weights.
-DEFAULT_CROP_CONVENTION = "exact"
-
-
-def check_convention(convention: str) -> str:
-    """`convention` if it is one of `CROP_CONVENTIONS`, else ValueError naming the allowed ones."""
-    if convention not in CROP_CONVENTIONS:
-        raise ValueError(f"crop convention {convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}")
-    return convention
+from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION, check_convention
 
 
 @dataclass(frozen=True)
@@ -240,5 +230,5 @@ def padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -
     return mask
 
 
-__all__ = ["CROP_CONVENTIONS", "DEFAULT_CROP_CONVENTION", "CropWindow", "check_convention", "crop_side", "cut",
-           "cut_mask", "jittered_window", "ostrack_cut", "padding_mask", "reduction", "transform_box", "warp"]
+__all__ = ["CropWindow", "crop_side", "cut", "cut_mask", "jittered_window", "ostrack_cut", "padding_mask", "reduction",
+           "transform_box", "warp"]

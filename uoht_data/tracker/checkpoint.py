@@ -16,7 +16,8 @@ import torch
 from torch import Tensor
 
 from uoht_data.errors import CheckpointError
-from uoht_data.tracker.model import OSTrack, TrackerConfig
+from uoht_data.pairs.convention import CROP_CONVENTIONS, DEFAULT_CROP_CONVENTION
+from uoht_data.tracker.model import TRACKER_SIZES, OSTrack, TrackerConfig
 
 # Tag of uoht's own checkpoint files; bump when their layout changes.
 CHECKPOINT_FORMAT = "uoht-ostrack-1"
@@ -155,18 +156,23 @@ def save_checkpoint(
     optimizer: torch.optim.Optimizer | None = None,
     scheduler: torch.optim.lr_scheduler.LRScheduler | None = None,
     extra: Mapping[str, object] | None = None,
+    crop_convention: str = DEFAULT_CROP_CONVENTION,
 ) -> Path:
     """Write a uoht checkpoint atomically (temporary file in the same folder, then rename).
 
     Holds the tracker config, the weights under `net` (OSTrack's key, so `load_ostrack_checkpoint` reads it),
+    the crop convention the weights were trained with (`uoht_data.pairs.crop`; evaluation crops the same way),
     optimiser and scheduler state, and `extra`: plain data or tensors only (epoch, sampler and RNG state ...),
     since it is read back with weights_only=True. Pass the bare model, not a DDP wrapper.
     """
+    if crop_convention not in CROP_CONVENTIONS:
+        raise ValueError(f"crop_convention {crop_convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     content = {
         "format": CHECKPOINT_FORMAT,
         "config": dataclasses.asdict(model.cfg),
+        "crop_convention": crop_convention,
         "net": model.state_dict(),
         "optimizer": None if optimizer is None else optimizer.state_dict(),
         "scheduler": None if scheduler is None else scheduler.state_dict(),
@@ -215,3 +221,44 @@ def tracker_from_checkpoint(path: str | Path) -> OSTrack:
     model = OSTrack(config_from_checkpoint(content, path))
     load_net_state(model, _state_dict_under(content, "net", Path(path)), path)
     return model
+
+
+# Where a checkpoint's crop convention came from (`CropConvention.origin`).
+RECORDED, BEFORE_RECORDING, OSTRACK_FORMAT = "recorded", "uoht checkpoint from before conventions", "OSTrack format"
+
+
+@dataclass(frozen=True)
+class CropConvention:
+    """The crop convention weights were trained with, and where that is known from (`origin`)."""
+
+    name: str
+    origin: str
+
+
+def crop_convention_of(content: Mapping[str, object], path: str | Path) -> CropConvention:
+    """The convention a checkpoint's weights were trained with: the recorded one; "exact" for a uoht checkpoint
+    written before conventions were recorded (uoht had only that one then); "ostrack" for a file in OSTrack's
+    format (OSTrack's and the UOSTrack release's: no uoht metadata)."""
+    if "format" not in content:
+        return CropConvention("ostrack", OSTRACK_FORMAT)
+    if content["format"] != CHECKPOINT_FORMAT:
+        raise CheckpointError(f"checkpoint format {content['format']!r}, expected {CHECKPOINT_FORMAT!r}", path)
+    if "crop_convention" not in content:
+        return CropConvention("exact", BEFORE_RECORDING)
+    name = content["crop_convention"]
+    if name not in CROP_CONVENTIONS:
+        raise CheckpointError(f"entry 'crop_convention' is {name!r}; allowed: {', '.join(CROP_CONVENTIONS)}", path)
+    return CropConvention(str(name), RECORDED)
+
+
+def load_tracker(path: str | Path, size: str = "base") -> tuple[OSTrack, CropConvention]:
+    """The tracker in `path` and its crop convention, for evaluation: a uoht checkpoint builds the tracker its
+    config describes; an OSTrack-format file (weights under `net`) loads into OSTrack's `size` architecture."""
+    content = read_weights_file(path)
+    convention = crop_convention_of(content, path)
+    if convention.origin == OSTRACK_FORMAT:
+        model = OSTrack(TRACKER_SIZES[size])
+    else:
+        model = OSTrack(config_from_checkpoint(content, path))
+    load_net_state(model, _state_dict_under(content, "net", Path(path)), path)
+    return model, convention

@@ -4,16 +4,16 @@ Pure functions plus a small stateful `Tracker`; motion-based post-processing (MB
 and works on the raw maps `Tracker.track` returns. Boxes are x, y, w, h in image pixels unless named otherwise.
 """
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 from torch import Tensor
 
 from uoht_data.mbpp import clip_box as clip_boxes
+from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION, check_convention
+from uoht_data.pairs.crop import CropWindow, crop_side, cut
 from uoht_data.tracker.model import OSTrack, cal_bbox, centre_template_mask
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)  # RGB, the statistics OSTrack's preprocessor normalises with
@@ -30,29 +30,32 @@ class TrackingParams:
     search_size: int = 256  # OSTrack TEST.SEARCH_SIZE
     box_margin: float = 10.0  # OSTrack tracker: clip_box(..., margin=10)
     use_window: bool = True  # OSTrack tracker: Hanning window on the score map before the argmax
+    crop_convention: str = DEFAULT_CROP_CONVENTION  # uoht's: the checkpoint's; "ostrack" for OSTrack's own weights
+
+    def __post_init__(self) -> None:
+        check_convention(self.crop_convention)
 
 
 def sample_target(
-    image: np.ndarray, box: Sequence[float], search_area_factor: float, output_sz: int
+    image: np.ndarray,
+    box: Sequence[float],
+    search_area_factor: float,
+    output_sz: int,
+    convention: str = DEFAULT_CROP_CONVENTION,
 ) -> tuple[np.ndarray, float]:
-    """Crop a square of side ceil(sqrt(w h) * factor) centred on `box`, resized to `output_sz`, zero-padded.
+    """Crop a square of side ceil(sqrt(w h) * factor) about `box`'s centre, resized to `output_sz`, zero-padded.
 
-    One `cv2.warpAffine` does crop, pad and resize. Returns the crop and the resize factor
-    (output_sz / crop side). Unlike OSTrack the crop origin is not rounded to whole pixels, so that
-    `map_box_back` is its exact inverse.
+    Returns the crop and the resize factor (output_sz / crop side). `convention` (`uoht_data.pairs.crop`):
+    "exact" centres the crop on the box exactly, in one `cv2.warpAffine`, so that `map_box_back` is its exact
+    inverse; "ostrack" is OSTrack's `sample_target` pixel for pixel (rounded origin, slice, zero border,
+    `cv2.resize`, the frame's last column and row left out). The training crops use the same code.
     """
     x, y, w, h = (float(v) for v in box)
-    crop_sz = math.ceil(math.sqrt(max(w, 0.0) * max(h, 0.0)) * search_area_factor)
-    if crop_sz < 1:
-        raise ValueError(f"box {tuple(box)} is too small to crop (side {crop_sz} px)")
-    scale = output_sz / crop_sz
-    x1, y1 = x + 0.5 * w - 0.5 * crop_sz, y + 0.5 * h - 0.5 * crop_sz
-    # Box coordinates (pixel i spans [i, i+1]) map by u = scale * (X - x1); OpenCV works in pixel centres.
-    matrix = np.array([[scale, 0.0, scale * (0.5 - x1) - 0.5], [0.0, scale, scale * (0.5 - y1) - 0.5]])
-    crop = cv2.warpAffine(
-        image, matrix, (output_sz, output_sz), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-    )
-    return crop, scale
+    side = crop_side(w, h, search_area_factor)
+    if side < 1:
+        raise ValueError(f"box {tuple(box)} is too small to crop (side {side} px)")
+    window = CropWindow(cx=x + 0.5 * w, cy=y + 0.5 * h, side=side, out_size=output_sz, convention=convention)
+    return cut(image, window), output_sz / side
 
 
 def hann_window(feat_sz: int) -> np.ndarray:
@@ -69,7 +72,9 @@ def map_box_back(
 ) -> list[float]:
     """Predicted cx, cy, w, h normalised to the search crop -> x, y, w, h in the image the crop came from.
 
-    The crop was centred on `prev_box` with side search_size / resize_factor.
+    The crop was centred on `prev_box` with side search_size / resize_factor. One formula serves both crop
+    conventions: it is OSTrack's own (about the unrounded centre, ignoring its crop's rounded origin, as OSTrack
+    does) and it is the exact inverse of the "exact" crop.
     """
     cx, cy, w, h = (float(v) * search_size / resize_factor for v in pred_box_normalised)
     px, py, pw, ph = (float(v) for v in prev_box)
@@ -111,7 +116,8 @@ class Tracker:
 
     def initialize(self, image: np.ndarray, box: Sequence[float]) -> None:
         """Crop the template around the first frame's ground-truth `box` (x, y, w, h)."""
-        crop, _ = sample_target(image, box, self.params.template_factor, self.params.template_size)
+        crop, _ = sample_target(image, box, self.params.template_factor, self.params.template_size,
+                                self.params.crop_convention)
         self.template = image_to_tensor(crop, self.device)
         has_ce = bool(self.model.cfg.ce_loc)
         self.template_mask = centre_template_mask(1, self.model.cfg.template_feat_sz, self.device) if has_ce else None
@@ -128,7 +134,8 @@ class Tracker:
         if self.template is None:
             raise RuntimeError("Tracker.track called before initialize")
         height, width = image.shape[:2]
-        crop, resize_factor = sample_target(image, self.state, self.params.search_factor, self.params.search_size)
+        crop, resize_factor = sample_target(image, self.state, self.params.search_factor, self.params.search_size,
+                                            self.params.crop_convention)
         out = self.model(self.template, image_to_tensor(crop, self.device), template_mask=self.template_mask)
         response = out["score_map"] * self.window if self.params.use_window else out["score_map"]
         box = cal_bbox(response, out["size_map"], out["offset_map"])[0].tolist()

@@ -355,7 +355,8 @@ class _Run:
                                      rank=ctx.rank, world_size=ctx.world_size,
                                      group_by=config.group_by)  # type: ignore[arg-type]
         mcfg = self.bare.cfg
-        pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size)
+        pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size,
+                              crop_convention=config.crop_convention)
         self.cuda = ctx.device.type == "cuda"
         dataset = PairDataset(manifest, pair_cfg, seed=config.seed)
         dataset.photometric  # noqa: B018 - build the albumentations transforms (a 1 s import) once, before any fork
@@ -421,7 +422,8 @@ class _Run:
                      "step": self.step, "rng": states, "world_size": ctx.world_size,
                      "sampler": self.sampler.state_dict(consumed=self.batches_done * self.config.batch_size),
                      "train_config": dataclasses.asdict(self.config)}
-            save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra)
+            save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra,
+                            crop_convention=self.config.crop_convention)
         if ctx.world_size > 1:
             dist.barrier()
 

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from uoht_data.errors import TrainError
+from uoht_data.pairs.convention import CROP_CONVENTIONS, DEFAULT_CROP_CONVENTION
 
 if TYPE_CHECKING:
     from uoht_data.tracker.optim import OptimConfig
@@ -35,11 +36,12 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "": ("manifest",),
     "model": ("size", "init_checkpoint", "pretrained_backbone"),
     "train": ("preset", "epochs", "samples_per_epoch", "batch_size", "num_workers", "lr", "seed", "ce_start_epoch",
-              "ce_warm_epochs", "device", "bf16", "max_minutes"),
+              "ce_warm_epochs", "device", "bf16", "max_minutes", "crop_convention"),
     "sampling": ("weights", "group_by"),
 }
 # Fields that fix the model and the sample stream: a resumed run must keep them (epochs, lr, workers may change).
-RESUME_FIXED = ("manifest", "size", "preset", "samples_per_epoch", "batch_size", "seed", "weights", "group_by")
+RESUME_FIXED = ("manifest", "size", "preset", "samples_per_epoch", "batch_size", "seed", "weights", "group_by",
+                "crop_convention")
 
 
 @dataclass(frozen=True)
@@ -70,13 +72,15 @@ class TrainConfig:
     weights: dict[str, float] | None = None  # None: the manifest spec's per-source weights (OSTrack DATASETS_RATIO)
     group_by: str = "source"  # OSTrack's sampler draws a dataset first, then a sequence
     max_minutes: float | None = None  # uoht's own: stop after the epoch in which this wall-clock budget runs out
+    crop_convention: str = DEFAULT_CROP_CONVENTION  # uoht's own: "exact" | "ostrack", see docs/training.md
 
     def __post_init__(self) -> None:
         from uoht_data.tracker.model import TRACKER_SIZES  # torch: imported when a config is made, not with the CLI
 
         if self.size not in TRACKER_SIZES:
             raise ValueError(f"size = {self.size!r}; allowed: {', '.join(TRACKER_SIZES)}")
-        for name, allowed in (("preset", PRESETS), ("group_by", GROUP_BY), ("device", DEVICES)):
+        for name, allowed in (("preset", PRESETS), ("group_by", GROUP_BY), ("device", DEVICES),
+                              ("crop_convention", CROP_CONVENTIONS)):
             if getattr(self, name) not in allowed:
                 raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: {', '.join(allowed)}")
         for name, low in (("epochs", 1), ("samples_per_epoch", 1), ("batch_size", 1), ("num_workers", 0),
