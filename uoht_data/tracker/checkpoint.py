@@ -251,14 +251,27 @@ def crop_convention_of(content: Mapping[str, object], path: str | Path) -> CropC
     return CropConvention(str(name), RECORDED)
 
 
-def load_tracker(path: str | Path, size: str = "base") -> tuple[OSTrack, CropConvention]:
+def load_tracker(path: str | Path) -> tuple[OSTrack, CropConvention]:
     """The tracker in `path` and its crop convention, for evaluation: a uoht checkpoint builds the tracker its
-    config describes; an OSTrack-format file (weights under `net`) loads into OSTrack's `size` architecture."""
+    config describes; an OSTrack-format file (weights under `net`) builds the tracker size of its weights' width
+    and depth (`base` for OSTrack's ViT-B release)."""
+    path = Path(path)
     content = read_weights_file(path)
     convention = crop_convention_of(content, path)
-    if convention.origin == OSTRACK_FORMAT:
-        model = OSTrack(TRACKER_SIZES[size])
-    else:
-        model = OSTrack(config_from_checkpoint(content, path))
-    load_net_state(model, _state_dict_under(content, "net", Path(path)), path)
+    state = _state_dict_under(content, "net", path)
+    config = _size_of(state, path) if convention.origin == OSTRACK_FORMAT else config_from_checkpoint(content, path)
+    model = OSTrack(config)
+    load_net_state(model, state, path)
     return model, convention
+
+
+def _size_of(state: Mapping[str, Tensor], path: Path) -> TrackerConfig:
+    """The `TRACKER_SIZES` entry whose backbone width and depth OSTrack-format weights have."""
+    embed = state.get("backbone.patch_embed.proj.weight")
+    width = None if embed is None else int(embed.shape[0])
+    depth = len({name.split(".")[2] for name in state if name.startswith("backbone.blocks.")})
+    for config in TRACKER_SIZES.values():
+        if (config.embed_dim, config.depth) == (width, depth):
+            return config
+    known = ", ".join(f"{name} ({c.embed_dim} wide, {c.depth} blocks)" for name, c in TRACKER_SIZES.items())
+    raise CheckpointError(f"weights {width} wide with {depth} blocks fit no tracker size; known: {known}", path)
