@@ -10,8 +10,9 @@ targets with sqrt(w h) log-uniform in 40..240 px. Every method makes the same pa
   image twice) and converted BGR->RGB, joint grayscale (p 0.05) and horizontal flip (p 0.5) of the full-resolution
   frames, jittered crop by slicing + border padding + resize with its padding mask, then per crop: tensor
   conversion with brightness jitter, a flip with p 0.5 and ImageNet normalisation;
-- uoht: `PairDataset.sample` (template, search, boxes, masks, heat map, augmentations).
-Goal: uoht within 1.5x of the floor (pairs/s >= floor / 1.5).
+- uoht exact / uoht ostrack: `PairDataset.sample` (template, search, boxes, masks, heat map, augmentations) in
+  each crop convention ("exact" with its reduced JPEG decode, "ostrack" at full resolution as OSTrack decodes).
+Goal: uoht within 1.5x of the floor (pairs/s >= floor / 1.5) in both conventions.
 """
 
 import os
@@ -203,18 +204,21 @@ def main() -> None:
     cv2.setNumThreads(1)
     with tempfile.TemporaryDirectory(prefix="uoht-bench-pairs-") as tmp:
         manifest = write_data(Path(tmp))
-        dataset = PairDataset(manifest)
-        plans = plan_pairs(manifest, dataset, args.pairs)
-        methods = {"floor": floor_pair, "ostrack": ostrack_pair, "uoht": uoht_runner(dataset)}
+        datasets = {name: PairDataset(manifest, PairConfig(crop_convention=name)) for name in ("exact", "ostrack")}
+        plans = plan_pairs(manifest, datasets["exact"], args.pairs)
+        methods = {"floor": floor_pair, "ostrack-style": ostrack_pair, "uoht exact": uoht_runner(datasets["exact"]),
+                   "uoht ostrack": uoht_runner(datasets["ostrack"])}
         print(f"pairs/s on one core ({args.pairs} pairs per kind, best of {args.repeats}; video 1280x720, "
-              f"images 640x480, JPEG q90)")
-        print(f"{'kind':<10}{'floor':>10}{'ostrack':>10}{'uoht':>10}{'uoht/floor':>12}{'uoht/ostrack':>14}")
+              f"images 640x480, JPEG q90); floor/x: how many times slower than decoding alone")
+        print(f"{'kind':<8}" + "".join(f"{name:>15}" for name in methods) + f"{'floor/exact':>13}{'floor/ostrack':>15}")
         for kind, pairs in (*plans.items(), ("mix", [p for ps in plans.values() for p in ps])):
             rates = {name: rate(method, pairs, args.repeats) for name, method in methods.items()}
-            print(f"{kind:<10}{rates['floor']:>10.1f}{rates['ostrack']:>10.1f}{rates['uoht']:>10.1f}"
-                  f"{rates['uoht'] / rates['floor']:>12.2f}{rates['uoht'] / rates['ostrack']:>14.2f}")
-        goal = "met" if rates["uoht"] >= rates["floor"] / 1.5 else "NOT met"  # the last row: the mix
-        print(f"goal (mix: uoht >= floor / 1.5): {goal}; redraws: {dict(dataset.stats) or 'none'}")
+            print(f"{kind:<8}" + "".join(f"{rates[name]:>15.1f}" for name in methods)
+                  + f"{rates['floor'] / rates['uoht exact']:>13.2f}{rates['floor'] / rates['uoht ostrack']:>15.2f}")
+        for name in ("uoht exact", "uoht ostrack"):  # the last row: the mix
+            goal = "met" if rates[name] >= rates["floor"] / 1.5 else "NOT met"
+            redraws = dict(datasets[name.split()[1]].stats) or "none"
+            print(f"goal (mix: {name} >= floor / 1.5): {goal}; redraws: {redraws}")
 
 
 if __name__ == "__main__":
