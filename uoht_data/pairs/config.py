@@ -31,9 +31,10 @@ class PairConfig:
     - Rotation and flip turn the crop window inside the source image (one warp), so a rotated crop's corners
       hold real pixels where the image has them rather than the crop's own zero padding.
     - `crop_convention` (`uoht_data.pairs.crop`): "exact" centres every crop on its box exactly; "ostrack" cuts
-      and labels as OSTrack does, pixel for pixel with the augmentations off. Under "ostrack" a flip mirrors the
-      finished crop (OSTrack's per-crop flip; its joint flip of the whole frames lands within the crop's origin
-      rounding of it) and a rotation turns the finished crop, whose own zero padding then fills the corners.
+      and labels as OSTrack does, pixel for pixel with the augmentations off. Under "ostrack" every flip mirrors
+      the finished crop and its box, x' = out - x - w: OSTrack's per-crop flip exactly; OSTrack's joint flip
+      mirrors the frames before cutting instead, which moves its rounded origin only at ties but its label by up
+      to a crop pixel. A rotation turns the finished crop, whose own zero padding then fills the corners.
     - `reduced_decode` = None follows the convention: on for "exact", off for "ostrack" (OSTrack decodes at full
       resolution, and only that is pixel-exact); True under "ostrack" warps the same window from the reduced
       decode, so boxes are unchanged and pixels differ by resampling.

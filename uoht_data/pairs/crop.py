@@ -9,9 +9,10 @@ Coordinates are continuous image coordinates (pixel i spans [i, i + 1]), as in `
   origin is rounded, x1 = round(cx - side / 2) (Python's round, half to even); the frame is sliced, zero-padded
   and `cv2.resize`d; the padding on the right and bottom starts one pixel early (OSTrack's x2_pad = x2 - W + 1:
   the crop never sees the frame's last column and row). Box labels are taken about the unrounded centre,
-  c' = out * (c - cx) / side + (out - 1) / 2, so they sit off the pixels by 0.5 - out / side * (rounding)
-  crop pixels. A flip or rotation then turns the finished crop about its centre (the crop's own zero padding
-  fills the corners) and the box with it; a flip alone is OSTrack's per-crop mirror, x' = out - x - w.
+  c' = out * (c - cx) / side + (out - 1) / 2: a label sits at its pixels' position - 0.5 + out / side *
+  (x1 - (cx - side / 2)) crop pixels, i.e. up to 0.5 + out / side / 2 off. A flip or rotation then turns
+  the finished crop about its centre (the crop's own zero padding fills the corners) and the box with it; a
+  flip alone is OSTrack's per-crop mirror, x' = out - x - w.
 """
 
 import math
@@ -39,7 +40,7 @@ class CropWindow:
     out_size: int
     hflip: bool = False
     angle: float = 0.0
-    convention: str = "exact"
+    convention: str = "exact"  # a geometric primitive: runs take theirs from PairConfig / TrackingParams
 
     def __post_init__(self) -> None:
         check_convention(self.convention)
