@@ -1,6 +1,7 @@
 """The wheel, not the source tree: every module and package-data file is inside it, and the installed `uoht` runs."""
 
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -25,8 +26,12 @@ def _tree_files() -> set[str]:
 
 @pytest.mark.slow
 def test_wheel_holds_every_module_and_data_file_and_its_uoht_runs(tmp_path: Path) -> None:
+    # From a copy of the sources: setuptools reuses ./build/lib, where modules removed since an earlier build linger.
+    source = tmp_path / "source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info",
+                                                                "runs", "__pycache__", ".*_cache"))
     dist = tmp_path / "dist"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", str(ROOT), "-w", str(dist)],
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", str(source), "-w", str(dist)],
                    check=True, capture_output=True, timeout=600)
     wheel = next(dist.glob("uoht-*.whl"))
     inside = set(zipfile.ZipFile(wheel).namelist())

@@ -50,6 +50,8 @@ def train_command(
                                                   "last.pt is always kept.")] = None,
     allow_changed_manifest: Annotated[bool, typer.Option("--allow-changed-manifest", help="With --resume: continue "
                                                          "even though the manifest's content changed.")] = False,
+    crop_convention: Annotated[str | None, typer.Option(help="Training crops: exact | ostrack (as OSTrack cuts "
+                                                             "them; for fine-tuning OSTrack's weights).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
 ) -> None:
     """Train the bundled OSTrack on a manifest's hybrid stream; flags override the config's keys.
@@ -67,6 +69,7 @@ def train_command(
             "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
             "device": device, "bf16": bf16, "max_minutes": max_minutes, "init_checkpoint": init_checkpoint,
             "pretrained_backbone": pretrained_backbone, "save_every": save_every, "keep_last": keep_last,
+            "crop_convention": crop_convention,
             "weights": None if weights is None else parse_weights(weights),
         }
         overrides = {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in overrides.items()}

@@ -183,7 +183,8 @@ class _Run:
                             "sources": sorted(self.sampler.index.names)}
         self.allow_changed_manifest = allow_changed_manifest
         mcfg = self.bare.cfg
-        pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size)
+        pair_cfg = PairConfig(template_size=mcfg.template_size, search_size=mcfg.search_size, stride=mcfg.patch_size,
+                              crop_convention=config.crop_convention)
         self.cuda = ctx.device.type == "cuda"
         dataset = PairDataset(manifest, pair_cfg, seed=config.seed)
         dataset.photometric  # noqa: B018 - build the albumentations transforms (a 1 s import) once, before any fork
@@ -260,9 +261,10 @@ class _Run:
                      "train_config": dataclasses.asdict(self.config), "manifest": self.manifest_id}
             if weights_only:
                 extra = {k: extra[k] for k in ("epoch", "step", "epoch_complete", "train_config", "manifest")}
-                save_checkpoint(path, self.bare, extra=extra)
+                save_checkpoint(path, self.bare, extra=extra, crop_convention=self.config.crop_convention)
             else:
-                save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra)
+                save_checkpoint(path, self.bare, self.optimizer, self.scheduler, extra=extra,
+                                crop_convention=self.config.crop_convention)
         if ctx.world_size > 1:
             dist.barrier()
 
