@@ -15,7 +15,7 @@ from uoht_data.evaluation.benchmarks import load_benchmark, read_boxes
 from uoht_data.evaluation.synthetic import write_lookalike_benchmark
 from uoht_data.evaluation.track import evaluate_benchmark, mbpp_box, read_frame, track_frame
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates, iou
-from uoht_data.tracker.checkpoint import save_checkpoint
+from uoht_data.tracker.checkpoint import payload_checksum, save_checkpoint
 from uoht_data.tracker.inference import Tracker, clip_box
 from uoht_data.tracker.model import OSTrack, create_tracker
 
@@ -199,6 +199,7 @@ def test_eval_errors_are_one_line_with_exit_2(bench: tuple[Path, list[str]], che
     # A checkpoint whose weights do not fit its config (head 32 channels wide, config says 64).
     content = torch.load(checkpoints["random"], weights_only=True)
     content["net"] = create_tracker("tiny", head_channel=32).state_dict()
+    content["checksum"] = payload_checksum(content)  # a well-formed file whose weights do not fit its config
     wrong = tmp_path / "wrong.pt"
     torch.save(content, wrong)
     code, output = _run(str(wrong), "--root", str(root), *common)

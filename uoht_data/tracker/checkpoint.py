@@ -409,7 +409,7 @@ def crop_convention_of(content: Mapping[str, object], path: str | Path) -> CropC
     format (OSTrack's and the UOSTrack release's: no uoht metadata)."""
     if "format" not in content:
         return CropConvention("ostrack", OSTRACK_FORMAT)
-    if content["format"] != CHECKPOINT_FORMAT:
+    if content["format"] not in (CHECKPOINT_FORMAT, *_LEGACY_FORMATS):
         raise CheckpointError(f"checkpoint format {content['format']!r}, expected {CHECKPOINT_FORMAT!r}", path)
     if "crop_convention" not in content:
         return CropConvention("exact", BEFORE_RECORDING)
