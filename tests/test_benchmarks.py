@@ -120,3 +120,56 @@ def test_benchmark_json_files(tmp_path: Path) -> None:
         load_benchmark("lasot")
     with pytest.raises(BenchmarkError, match="no subset 'FM'"):
         load_benchmark("uot100").names("FM")
+
+
+@pytest.mark.parametrize(("body", "message"), [
+    ({"sequences": {"A": "A/imgs"}}, r"mine\.sequences\.A: expected an object .*found a string 'A/imgs'"),
+    ({"sequences": {"A": {"path": "A/imgs", "first": 1, "last": 5}}}, r"mine\.sequences\.A: missing key 'anno'"),
+    ({"sequences": {"A": {"path": "A", "first": "1", "last": 5, "anno": "a"}}},
+     r"mine\.sequences\.A\.first: expected a whole number, found a string '1'"),
+    ({"sequences": {"A": {"path": "A", "first": True, "last": 5, "anno": "a"}}},
+     r"mine\.sequences\.A\.first: expected a whole number, found a boolean True"),
+    ({"sequences": {"A": {"path": "A", "first": 9, "last": 5, "anno": "a"}}}, r"mine\.sequences\.A\.last: 5 is before"),
+    ({"sequences": {"A": {"path": 3, "first": 1, "last": 5, "anno": "a"}}}, r"A\.path: expected a non"),
+    ({"sequences": {"A": {"path": "A", "first": 1, "last": 5, "anno": "a", "fps": 30}}},
+     r"mine\.sequences\.A\.fps: unknown key"),
+    ({"sequences": {}}, r"mine\.sequences: no sequence listed"),
+    ({"sequences": ["A"]}, r"mine\.sequences: expected an object"),
+    ({"subset": {}}, r"mine\.subset: unknown key"),
+    ({"subsets": {"x": 5}}, r"mine\.subsets\.x: expected a list of sequence names, found a number 5"),
+    ({"subsets": [1, 2]}, r"mine\.subsets: expected an object \{subset: \[sequence names\]\}, found a list \[1, 2\]"),
+    ({"subsets": {"x": ["A", 2]}}, r"mine\.subsets\.x\[1\]: expected a sequence name \(a string\), found a number 2"),
+    ({"subsets": {"all": ["A"]}}, r"mine\.subsets\.all: 'all' is reserved"),
+    ({"subsets": {"similar": ["Z"]}}, r"mine\.subsets\.similar: names unknown sequences \['Z'\]"),
+])
+def test_malformed_benchmark_json_names_the_key(tmp_path: Path, body: dict, message: str) -> None:
+    good = {"A": {"path": "A/imgs", "first": 1, "last": 5, "anno": "A/groundtruth_rect.txt"}}
+    path = tmp_path / "benchmark.json"
+    path.write_text(json.dumps({"mine": {"sequences": good} | body}), encoding="utf-8")
+    with pytest.raises(BenchmarkError, match=message) as info:
+        load_benchmark(path)
+    assert info.value.path == path and "\n" not in str(info.value)
+
+
+def test_unreadable_benchmark_json_names_file_and_line(tmp_path: Path) -> None:
+    path = tmp_path / "benchmark.json"
+    text = '{"mine": {\n "sequences": {"Bl\u00e5haj": {"path": "x", "first": 1, "last": 2, "anno": "a"}}}}'
+    path.write_bytes(text.encode("latin-1"))
+    with pytest.raises(BenchmarkError, match=r"not UTF-8 text \(byte 0xe5 at offset 29\); save it as UTF-8") as info:
+        load_benchmark(path)
+    assert info.value.line == 2
+    path.write_bytes(text.encode("utf-8"))
+    assert load_benchmark(path).names() == ["Bl\u00e5haj"]
+    path.write_text('{"mine": {"sequences": {},\n "sequences": {}}}')
+    with pytest.raises(BenchmarkError, match="duplicate key 'sequences'"):
+        load_benchmark(path)
+    path.write_text('{"mine": {\n "sequences": {,}}}')
+    with pytest.raises(BenchmarkError, match=r"cannot read benchmark JSON: .*\(column 16\)") as info:
+        load_benchmark(path)
+    assert info.value.line == 2
+    path.write_text('{"mine": {"subsets": {}}}')
+    with pytest.raises(BenchmarkError, match="mine: missing key 'sequences'"):
+        load_benchmark(path)
+    path.write_text("[1, 2]")
+    with pytest.raises(BenchmarkError, match=r"exactly one benchmark.*found a list \[1, 2\]"):
+        load_benchmark(path)

@@ -116,7 +116,11 @@ class Benchmark:
 
 
 def load_benchmark(benchmark: str | Path) -> Benchmark:
-    """`uot100` / `utb180` from the package data, or a JSON file in the same schema holding one benchmark."""
+    """`uot100` / `utb180` from the package data, or a JSON file in the same schema holding one benchmark.
+
+    A user's file is validated key by key: any departure from the schema (module docstring) is one BenchmarkError
+    naming the file, the key path (e.g. `mine.subsets.similar[2]`) and what is wrong.
+    """
     key = str(benchmark).lower()
     if key in PACKAGED_BENCHMARKS:
         source = resources.files("uoht_data").joinpath("data", _PACKAGE_FILE)
@@ -126,34 +130,118 @@ def load_benchmark(benchmark: str | Path) -> Benchmark:
     if not path.is_file():
         raise BenchmarkError(f"unknown benchmark {str(benchmark)!r}: expected {' or '.join(PACKAGED_BENCHMARKS)} "
                              "or a benchmark JSON file", path)
-    try:
-        raw = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError) as exc:
-        raise BenchmarkError(f"cannot read benchmark JSON: {exc}", path) from exc
+    raw = _read_json(path)
     if not isinstance(raw, dict) or len(raw) != 1:
-        raise BenchmarkError("a benchmark JSON must hold exactly one benchmark: {name: {sequences, subsets}}", path)
+        raise BenchmarkError("a benchmark JSON must hold exactly one benchmark: {name: {sequences, subsets}}, "
+                             f"found {_kind(raw) if not isinstance(raw, dict) else f'{len(raw)} top-level keys'}",
+                             path)
     (name, body), = raw.items()
     return _parse(body, name, path)
 
 
+def _read_json(path: Path) -> object:
+    """A JSON file's content; BenchmarkError for unreadable bytes (naming the offset), bad JSON (naming the line)
+    and duplicate keys (which JSON would otherwise resolve silently to the last one)."""
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise BenchmarkError(f"cannot read benchmark JSON: {exc.strerror}", path) from exc
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise BenchmarkError(f"benchmark JSON is not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                             f"{exc.start}); save it as UTF-8", path, line) from None
+
+    def no_duplicates(pairs: list[tuple[str, object]]) -> dict[str, object]:
+        seen: dict[str, object] = {}
+        for k, v in pairs:
+            if k in seen:
+                raise BenchmarkError(f"duplicate key {k!r} in benchmark JSON", path)
+            seen[k] = v
+        return seen
+
+    try:
+        return json.loads(text, object_pairs_hook=no_duplicates)
+    except json.JSONDecodeError as exc:
+        raise BenchmarkError(f"cannot read benchmark JSON: {exc.msg} (column {exc.colno})", path, exc.lineno) from None
+
+
+_BODY_KEYS = ("sequences", "subsets", "subsets_from_uostrack_release")
+_ENTRY_KEYS = ("path", "first", "last", "digits", "ext", "anno")
+
+
+def _kind(value: object) -> str:
+    """How a JSON value reads in an error: its JSON type and a short repr."""
+    names = {dict: "an object", list: "a list", str: "a string", bool: "a boolean", int: "a number",
+             float: "a number", type(None): "null"}
+    text = repr(value)
+    return f"{names.get(type(value), type(value).__name__)} {text if len(text) <= 40 else text[:37] + '...'}"
+
+
+def _expect(value: object, kind: type, what: str, where: str, path: Path) -> None:
+    """BenchmarkError naming key path `where` unless `value` is of `kind` (a bool is never taken for a number)."""
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+        raise BenchmarkError(f"{where}: expected {what}, found {_kind(value)}", path)
+
+
+def _sequence_info(seq: str, entry: object, where: str, path: Path) -> SequenceInfo:
+    """One validated sequence entry: path/anno non-empty strings, integer first <= last, optional digits and ext."""
+    _expect(entry, dict, 'an object {"path", "first", "last", "anno", ...}', where, path)
+    assert isinstance(entry, dict)
+    unknown = [k for k in entry if k not in _ENTRY_KEYS]
+    if unknown:
+        raise BenchmarkError(f"{where}.{unknown[0]}: unknown key (expected {', '.join(_ENTRY_KEYS)})", path)
+    for key in ("path", "first", "last", "anno"):
+        if key not in entry:
+            raise BenchmarkError(f"{where}: missing key {key!r}", path)
+    for key in ("path", "anno", "ext"):
+        if key in entry:
+            _expect(entry[key], str, "a non-empty string", f"{where}.{key}", path)
+            if not entry[key].strip():
+                raise BenchmarkError(f"{where}.{key}: expected a non-empty string, found an empty one", path)
+    for key in ("first", "last", "digits"):
+        if key in entry:
+            _expect(entry[key], int, "a whole number", f"{where}.{key}", path)
+            if entry[key] < 0:
+                raise BenchmarkError(f"{where}.{key}: expected a whole number >= 0, found {entry[key]}", path)
+    if entry["last"] < entry["first"]:
+        raise BenchmarkError(f"{where}.last: {entry['last']} is before first = {entry['first']}", path)
+    return SequenceInfo(seq, entry["path"], entry["anno"], entry.get("ext", "jpg").lstrip("."),
+                        entry["last"] - entry["first"] + 1)
+
+
 def _parse(body: object, name: str, path: Path) -> Benchmark:
     """Validate one benchmark entry and build its subsets (with "other" = complement of "similar")."""
-    if not isinstance(body, dict) or not isinstance(body.get("sequences"), dict):
-        raise BenchmarkError(f"benchmark {name}: missing 'sequences' mapping", path)
-    sequences: dict[str, SequenceInfo] = {}
-    for seq, entry in body["sequences"].items():
-        try:
-            sequences[seq] = SequenceInfo(seq, str(entry["path"]), str(entry["anno"]), str(entry.get("ext", "jpg")),
-                                          int(entry["last"]) - int(entry["first"]) + 1)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise BenchmarkError(f"benchmark {name}: bad entry for sequence {seq}: {exc!r}", path) from exc
-    raw_subsets = body.get("subsets", body.get("subsets_from_uostrack_release", {}))
+    _expect(body, dict, 'an object {"sequences": {...}, "subsets": {...}}', name, path)
+    assert isinstance(body, dict)
+    unknown = [k for k in body if k not in _BODY_KEYS]
+    if unknown:
+        raise BenchmarkError(f"{name}.{unknown[0]}: unknown key (expected sequences, subsets)", path)
+    if "sequences" not in body:
+        raise BenchmarkError(f"{name}: missing key 'sequences'", path)
+    _expect(body["sequences"], dict, "an object {sequence: {path, first, last, anno}}", f"{name}.sequences", path)
+    if not body["sequences"]:
+        raise BenchmarkError(f"{name}.sequences: no sequence listed", path)
+    sequences = {seq: _sequence_info(seq, entry, f"{name}.sequences.{seq}", path)
+                 for seq, entry in body["sequences"].items()}
+    subsets_key = "subsets" if "subsets" in body else "subsets_from_uostrack_release"
+    raw_subsets = body.get(subsets_key, {})
+    where = f"{name}.{subsets_key}"
+    _expect(raw_subsets, dict, "an object {subset: [sequence names]}", where, path)
     subsets: dict[str, tuple[str, ...]] = {"all": tuple(sequences)}
     for key, members in raw_subsets.items():
-        unknown = sorted(set(members) - set(sequences))
+        subset = _SUBSET_NAMES.get(key, key)
+        if subset == "all":
+            raise BenchmarkError(f"{where}.{key}: 'all' is reserved (every listed sequence)", path)
+        _expect(members, list, "a list of sequence names", f"{where}.{key}", path)
+        for i, member in enumerate(members):
+            _expect(member, str, "a sequence name (a string)", f"{where}.{key}[{i}]", path)
+        unknown = [m for m in members if m not in sequences]
         if unknown:
-            raise BenchmarkError(f"benchmark {name}: subset {key} names unknown sequences {unknown[:5]}", path)
-        subsets[_SUBSET_NAMES.get(key, key)] = tuple(n for n in sequences if n in set(members))
+            raise BenchmarkError(f"{where}.{key}: names unknown sequences {unknown[:5]}", path)
+        wanted = set(members)
+        subsets[subset] = tuple(n for n in sequences if n in wanted)
     if "similar" in subsets:
         similar = set(subsets["similar"])
         subsets["other"] = tuple(n for n in sequences if n not in similar)
