@@ -2,8 +2,14 @@
 
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -12,6 +18,7 @@ from typer.testing import CliRunner
 from uoht_cli.app import app
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import load_benchmark, read_boxes
+from uoht_data.evaluation.results import is_complete, partial_path, write_atomic
 from uoht_data.evaluation.synthetic import write_lookalike_benchmark
 from uoht_data.evaluation.track import evaluate_benchmark, mbpp_box, read_frame, track_frame
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates, iou
@@ -132,7 +139,7 @@ def test_eval_writes_results_that_uoht_score_reads(bench: tuple[Path, list[str]]
         code, output = _run(str(checkpoints[checkpoint]), "--benchmark", spec, "--root", str(root), "--out", str(out),
                             *flags)
         assert code == 0, output
-        assert f"tracked 3 sequences, {3 * FRAMES} frames" in output and "fps" in output
+        assert f"tracked 3 sequences; {3 * FRAMES} frames" in output and "fps" in output
         assert ("MBPP n=20" in output) == (label == "mbpp")
         assert sorted(p.name for p in out.glob("*.txt")) == sorted(f"{n}.txt" for n in names)
         for name in names:
@@ -211,8 +218,14 @@ def test_eval_errors_are_one_line_with_exit_2(bench: tuple[Path, list[str]], che
         (partial / name).symlink_to(root / name, target_is_directory=True)
     code, output = _run(str(checkpoints["constant"]), "--root", str(partial), *common)
     assert code == 2 and f"sequence {names[1]}" in output and "missing" in output and "Traceback" not in output
+    assert "--skip-missing" in output
     code, output = _run(str(checkpoints["constant"]), "--root", str(partial), *common, "--skip-missing")
-    assert code == 0 and f"skipped {names[1]}" in output and "tracked 2 sequences" in output
+    # The failed run had finished names[0] before stopping at names[1]: the rerun keeps it.
+    assert code == 0 and "tracked 1 sequences, skipped 1 already complete" in output
+    # One summary line however many are skipped, with the full list in skipped.json.
+    skip_lines = [line for line in output.splitlines() if "missing or unreadable" in line]
+    assert len(skip_lines) == 1 and "skipped 1 of 3 sequences" in skip_lines[0] and names[1] in skip_lines[0]
+    assert list(json.loads((tmp_path / "out" / "skipped.json").read_text())) == [names[1]]
     assert sorted(p.stem for p in (tmp_path / "out").glob("*.txt")) == [names[0], names[2]]
 
     code, output = _run(str(checkpoints["constant"]), "--root", str(root), *common, "--sequences", "Video_9999")
@@ -240,3 +253,100 @@ def test_an_unreadable_frame_names_its_sequence(bench: tuple[Path, list[str]], t
                                 skip_missing=True)
     assert [run.name for run in report.runs] == [names[1]] and list(report.skipped) == [names[0]]
     assert not (tmp_path / "out" / f"{names[0]}.txt").exists()
+
+
+def test_rerun_keeps_complete_results_and_retracks_the_rest(bench: tuple[Path, list[str]],
+                                                           checkpoints: dict[str, Path], tmp_path: Path) -> None:
+    root, names = bench
+    out = tmp_path / "out"
+    common = [str(checkpoints["constant"]), "--benchmark", str(root / "benchmark.json"), "--root", str(root),
+              "--out", str(out)]
+    code, output = _run(*common)
+    assert code == 0, output
+    first = {n: (out / f"{n}.txt").read_text() for n in names}
+    # A torn file (cut mid-line, as an older writer could leave) and a missing one are re-tracked, the third kept.
+    (out / f"{names[0]}.txt").write_text(first[names[0]][: len(first[names[0]]) // 2])
+    (out / f"{names[1]}.txt").unlink()
+    os.utime(out / f"{names[2]}.txt", (1, 1))
+    code, output = _run(*common)
+    assert code == 0 and "tracked 2 sequences, skipped 1 already complete" in output, output
+    assert {n: (out / f"{n}.txt").read_text() for n in names} == first
+    assert (out / f"{names[2]}.txt").stat().st_mtime == 1  # not rewritten
+    timing = json.loads((out / "timing.json").read_text())
+    assert set(timing["sequences"]) == set(names) and timing["frames"] == 3 * FRAMES  # the kept one's timing too
+    code, output = _run(*common, "--overwrite")
+    assert code == 0 and "tracked 3 sequences;" in output and (out / f"{names[2]}.txt").stat().st_mtime > 1
+    # Other weights into the same folder: refused (results would mix), unless --overwrite starts afresh.
+    other = [str(checkpoints["random"]), *common[1:]]
+    code, output = _run(*other, "--sequences", names[0])
+    assert code == 2 and "tracked with other settings (weights_sha256" in output and "--overwrite" in output
+    code, output = _run(*other, "--mbpp", "--sequences", names[0], "--overwrite")
+    assert code == 0 and "tracked 1 sequences;" in output
+    assert sorted(p.stem for p in out.glob("*.txt")) == [names[0]]  # the other weights' results are gone
+    assert json.loads((out / "settings.json").read_text())["mbpp"]["candidates"] == MBPPConfig.candidates
+
+
+def test_result_files_are_complete_or_absent(tmp_path: Path) -> None:
+    path = tmp_path / "Video_0001.txt"
+    write_atomic(path, "1,2,3,4\n5,6,7,8\n")
+    assert path.read_text() == "1,2,3,4\n5,6,7,8\n" and not partial_path(path).exists()
+    assert is_complete(path, 2) and not is_complete(path, 3) and not is_complete(tmp_path / "none.txt", 2)
+    path.write_text("1,2,3,4\n5,6,7")
+    assert not is_complete(path, 2)
+    path.write_text("1,2,3,4\n5,6,nan,8\n")
+    assert not is_complete(path, 2)
+
+
+def test_a_killed_eval_resumes_and_retracks_only_the_unfinished(tmp_path: Path,
+                                                               checkpoints: dict[str, Path]) -> None:
+    """SIGKILL a real `uoht eval` process once its first result is written; the rerun finishes the job."""
+    root = tmp_path / "bench"
+    names = write_lookalike_benchmark(root, num_sequences=3, seed=5, num_frames=12)
+    out = tmp_path / "out"
+    args = [str(Path(sys.executable).with_name("uoht")), "eval", str(checkpoints["constant"]), "--benchmark",
+            str(root / "benchmark.json"), "--root", str(root), "--out", str(out)]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob("Video_*.txt")) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        process.send_signal(signal.SIGKILL)
+    finally:
+        process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGKILL
+    done = sorted(out.glob("Video_*.txt"))
+    assert 1 <= len(done) < 3
+    assert all(len(p.read_text().splitlines()) == 12 for p in done)  # every result there is whole
+    code, output = _run(*args[2:])
+    assert code == 0 and f"tracked {3 - len(done)} sequences, skipped {len(done)} already complete" in output, output
+    assert not list(out.glob(".*partial*"))
+    assert all(is_complete(out / f"{n}.txt", 12) for n in names)
+    # The resumed folder holds the same results as an uninterrupted run.
+    code, output = _run(*args[2:-1], str(tmp_path / "fresh"))
+    assert code == 0 and all((out / f"{n}.txt").read_text() == (tmp_path / "fresh" / f"{n}.txt").read_text()
+                             for n in names)
+
+
+def test_render_writes_one_video_per_sequence(bench: tuple[Path, list[str]], checkpoints: dict[str, Path],
+                                              tmp_path: Path) -> None:
+    root, names = bench
+    for flags in (["--no-mbpp"], ["--mbpp"]):
+        videos = tmp_path / flags[0]
+        code, output = _run(str(checkpoints["random"]), "--benchmark", str(root / "benchmark.json"), "--root",
+                            str(root), "--out", str(tmp_path / f"res{flags[0]}"), "--render", str(videos), *flags)
+        assert code == 0 and f"wrote {videos}" in output.replace("\n", ""), output
+        assert sorted(p.stem for p in videos.glob("*.mp4")) == sorted(names)
+        capture = cv2.VideoCapture(str(videos / f"{names[0]}.mp4"))
+        frames = []
+        while True:
+            ok, frame = capture.read()
+            if not ok:
+                break
+            frames.append(frame)
+        capture.release()
+        assert len(frames) == FRAMES and frames[0].shape[:2] == (128, 192)
+        # Frame 1: the ground-truth rectangle is drawn in green on its left edge (video compression blurs it).
+        x, y, w, h = read_boxes(root / names[0] / "groundtruth_rect.txt")[0]
+        edge = frames[0][round(y + h / 2) - 1: round(y + h / 2) + 2, round(x) - 1: round(x) + 2].reshape(-1, 3)
+        blue, green, red = edge.astype(int).mean(axis=0)
+        assert green > 120 and green > blue + 40 and green > red + 40, (blue, green, red)

@@ -10,6 +10,7 @@ from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.mbpp import PAPER_CANDIDATES, MBPPConfig
 
 RESULTS_MARKER = ".uoht-results"  # marks a results folder `uoht eval` wrote, so that a rerun may write into it
+RENDER_MARKER = ".uoht-render"  # the same for a --render folder
 
 
 def eval_command(
@@ -27,11 +28,17 @@ def eval_command(
     sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or unreadable, "
                                                     "instead of failing.")] = False,
+    overwrite: Annotated[bool, typer.Option(help="Re-track every sequence; by default a rerun into the same --out "
+                                                 "keeps the sequences whose result file is complete.")] = False,
+    render: Annotated[Path | None, typer.Option(help="Folder for one MP4 per tracked sequence: ground truth, "
+                                                     "tracked box and, with --mbpp, MBPP's choice.")] = None,
 ) -> None:
     """Track each sequence of the benchmark under ROOT from its first ground-truth box; write results to OUT.
 
-    Runs on CUDA when available, else on the CPU. A missing or unfitting checkpoint, or a missing sequence, is one
-    error line naming it (exit 2).
+    Runs on CUDA when available, else on the CPU. A rerun into the same OUT resumes: sequences with a complete
+    result file are kept (an interrupted one is re-tracked); OUT tracked with other weights or MBPP settings is
+    refused unless --overwrite. A missing or unfitting checkpoint, or a missing sequence, is one error line naming
+    it (exit 2).
     """
     # torch is imported here, not with the app, so that the other commands start fast.
     from uoht_data.evaluation.track import evaluate_benchmark, resolve_device
@@ -47,15 +54,23 @@ def eval_command(
         wanted = bench.names() if names is None else names
         total = sum(bench.info(name).length for name in wanted)
         out_folder(out, RESULTS_MARKER, "the results (--out)")
+        if render is not None:
+            out_folder(render, RENDER_MARKER, "the videos (--render)")
         with console.progress(transient=True) as progress:
             task = progress.add_task(f"tracking on {device}", total=total)
             report = evaluate_benchmark(model, bench, root, out, mbpp=settings, names=wanted,
                                         skip_missing=skip_missing, device=device,
-                                        on_frame=lambda: progress.advance(task))
-    for name, reason in report.skipped.items():
-        console.warn(f"skipped {name}: {reason}")
+                                        on_frame=lambda: progress.advance(task), overwrite=overwrite, render=render)
+    if report.skipped:
+        first, reason = next(iter(report.skipped.items()))
+        console.warn(f"skipped {len(report.skipped)} of {len(wanted)} sequences (missing or unreadable; all listed in "
+                     f"{out / 'skipped.json'}), first {first}: {reason}")
     timing = report.timing
     fps = "n/a" if timing["fps"] is None else f"{timing['fps']:.1f}"
     post = f", MBPP n={candidates} {timing['mbpp_ms_per_frame']:.3f} ms/frame" if mbpp else ""
-    console.result(f"tracked {len(report.runs)} sequences, {timing['frames']} frames at {fps} fps on {device}{post}")
+    kept = f", skipped {len(report.kept)} already complete (--overwrite re-tracks them)" if report.kept else ""
+    console.result(f"tracked {len(report.runs)} sequences{kept}; {timing['frames']} frames at {fps} fps on "
+                   f"{device}{post}")
     console.wrote(out, f"{len(report.runs)} <sequence>.txt result files and timing.json")
+    if render is not None:
+        console.wrote(render, f"{len(report.runs)} <sequence>.mp4 videos")

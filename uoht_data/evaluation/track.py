@@ -6,8 +6,11 @@ at 4x the previous box, the Hanning-windowed maximum of the score map (DBPP) is 
 and the candidates of the raw (un-windowed) map, and its choice becomes the tracker's state, i.e. the centre of the
 next search region, as the UOSTrack release sets `self.state` to it.
 
-Output: `<out>/<sequence>.txt` (x,y,w,h per line, comma-separated, line 1 = the ground-truth init box) and
-`<out>/timing.json` (frames per second overall and per sequence, MBPP's own milliseconds per frame).
+Output: `<out>/<sequence>.txt` (x,y,w,h per line, comma-separated, line 1 = the ground-truth init box),
+`<out>/timing.json` (frames per second overall and per sequence, MBPP's own milliseconds per frame, rewritten after
+each sequence), `<out>/settings.json` (what tracked the folder) and, with skipped sequences, `<out>/skipped.json`.
+Every file is written atomically (`uoht_data.evaluation.results`): a rerun keeps the sequences whose result file is
+complete and re-tracks the rest, so a killed run loses at most the sequence it was on.
 """
 
 import json
@@ -22,6 +25,16 @@ import torch
 
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import Benchmark, BenchmarkSequence
+from uoht_data.evaluation.results import (
+    SKIPPED_FILE,
+    TIMING_FILE,
+    check_settings,
+    is_complete,
+    read_json,
+    remove_partials,
+    weights_fingerprint,
+    write_atomic,
+)
 from uoht_data.images import read_image
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates
 from uoht_data.tracker.inference import Tracker, TrackingParams
@@ -38,16 +51,19 @@ class SequenceRun:
     boxes: np.ndarray  # (n, 4) x, y, w, h
     seconds: float  # initialize + track over all frames (image reading excluded, as pytracking times it)
     mbpp_seconds: float  # candidate extraction (maps to host included) + MBPP step, over frames 2..n
+    top1: np.ndarray | None = None  # (n, 4) with MBPP: the tracker's own (windowed-maximum) box before MBPP chose
 
 
 @dataclass(frozen=True)
 class EvalReport:
-    """What `evaluate_benchmark` did: the sequences written, those skipped (with why) and the timing it saved."""
+    """What `evaluate_benchmark` did: the sequences tracked, those kept from an earlier run (complete result files),
+    those skipped (with why) and the timing it saved (over tracked and kept sequences)."""
 
     out: Path
     runs: tuple[SequenceRun, ...]
     skipped: dict[str, str] = field(default_factory=dict)
     timing: dict[str, object] = field(default_factory=dict)
+    kept: tuple[str, ...] = ()
 
 
 def resolve_device(device: str | None = None) -> str:
@@ -104,14 +120,22 @@ def track_frame(
 
     With `post`, MBPP's box replaces the DBPP box as `tracker.state`: the next frame is searched around it.
     """
-    box, raw = tracker.track(image)
+    box, _, seconds = track_frame_boxes(tracker, image, post, candidates)
+    return box, seconds
+
+
+def track_frame_boxes(
+    tracker: Tracker, image: np.ndarray, post: MotionPostProcessor | None, candidates: int
+) -> tuple[list[float], list[float], float]:
+    """`track_frame` that also returns the tracker's own (DBPP) box: (reported box, DBPP box, MBPP seconds)."""
+    dbpp, raw = tracker.track(image)
     if post is None:
-        return box, 0.0
+        return dbpp, dbpp, 0.0
     start = time.perf_counter()
     height, width = image.shape[:2]
-    box = mbpp_box(post, box, raw, candidates, (width, height), tracker.params.search_size)
+    box = mbpp_box(post, dbpp, raw, candidates, (width, height), tracker.params.search_size)
     tracker.state = box
-    return box, time.perf_counter() - start
+    return box, dbpp, time.perf_counter() - start
 
 
 def read_frame(path: Path, sequence: str) -> np.ndarray:
@@ -136,6 +160,7 @@ def track_sequence(
     candidates = 0 if mbpp is None else mbpp.candidates
     boxes = np.empty((len(sequence.frames), 4))
     boxes[0] = init_box
+    top1 = boxes.copy()
     image = read_frame(sequence.frames[0], sequence.name)
     start = time.perf_counter()
     tracker.initialize(image, init_box)
@@ -148,18 +173,18 @@ def track_sequence(
     for index, path in enumerate(sequence.frames[1:], start=1):
         image = read_frame(path, sequence.name)
         start = time.perf_counter()
-        boxes[index], post_seconds = track_frame(tracker, image, post, candidates)
+        boxes[index], top1[index], post_seconds = track_frame_boxes(tracker, image, post, candidates)
         seconds += time.perf_counter() - start
         mbpp_seconds += post_seconds
         if on_frame is not None:
             on_frame()
-    return SequenceRun(sequence.name, boxes, seconds, mbpp_seconds)
+    return SequenceRun(sequence.name, boxes, seconds, mbpp_seconds, None if post is None else top1)
 
 
 def write_result(path: Path, boxes: np.ndarray) -> None:
-    """A result file: one comma-separated x,y,w,h line per frame."""
+    """A result file, one comma-separated x,y,w,h line per frame, written atomically (complete or absent)."""
     lines = (",".join(f"{v:.{RESULT_PRECISION}f}" for v in box) for box in boxes)
-    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_atomic(path, "\n".join(lines) + "\n")
 
 
 def _rates(frames: int, tracked: int, seconds: float, mbpp_seconds: float, mbpp: bool) -> dict[str, object]:
@@ -172,21 +197,55 @@ def _rates(frames: int, tracked: int, seconds: float, mbpp_seconds: float, mbpp:
     }
 
 
-def timing_summary(runs: Sequence[SequenceRun], device: str, mbpp: MBPPConfig | None) -> dict[str, object]:
-    """timing.json's content: settings, overall rates (all frames over all seconds) and the rates per sequence."""
+def timing_summary(runs: Sequence[SequenceRun], device: str, mbpp: MBPPConfig | None,
+                   earlier: Mapping[str, Mapping[str, object]] | None = None) -> dict[str, object]:
+    """timing.json's content: settings, overall rates (all frames over all seconds) and the rates per sequence.
+
+    `earlier`: per-sequence entries of a previous timing.json for sequences kept from it; they count in the totals.
+    """
     on = mbpp is not None
-    frames = sum(len(run.boxes) for run in runs)
-    overall = _rates(frames, frames - len(runs), sum(run.seconds for run in runs),
-                     sum(run.mbpp_seconds for run in runs), on)
+    entries = {name: dict(entry) for name, entry in (earlier or {}).items()}
+    entries |= {run.name: _rates(len(run.boxes), len(run.boxes) - 1, run.seconds, run.mbpp_seconds, on)
+                for run in runs}
+    frames = sum(int(e["frames"]) for e in entries.values())
+    seconds = sum(float(e["seconds"]) for e in entries.values())
+    mbpp_seconds = sum(float(e["mbpp_ms_per_frame"] or 0.0) * max(int(e["frames"]) - 1, 1) / 1000.0
+                       for e in entries.values())
     return {
         "device": device,
         "mbpp": on,
         "candidates": mbpp.candidates if on else None,
-        **overall,
-        "sequences": {
-            run.name: _rates(len(run.boxes), len(run.boxes) - 1, run.seconds, run.mbpp_seconds, on) for run in runs
-        },
+        **_rates(frames, frames - len(entries), seconds, mbpp_seconds, on),
+        "sequences": entries,
     }
+
+
+def run_settings(model: OSTrack, benchmark: Benchmark, mbpp: MBPPConfig | None) -> dict[str, object]:
+    """What makes two runs' result files interchangeable: the weights, the benchmark and the MBPP settings."""
+    return {"weights_sha256": weights_fingerprint(model), "benchmark": benchmark.name,
+            "mbpp": None if mbpp is None else {"candidates": mbpp.candidates, "iou_gate": mbpp.iou_gate,
+                                               "nms_iou": mbpp.nms_iou}}
+
+
+def _earlier_timing(out: Path) -> dict[str, Mapping[str, object]]:
+    """The per-sequence entries of the folder's previous timing.json (well-formed ones; none if absent)."""
+    sequences = (read_json(out / TIMING_FILE) or {}).get("sequences")
+    if not isinstance(sequences, dict):
+        return {}
+    return {n: e for n, e in sequences.items() if isinstance(e, dict) and isinstance(e.get("frames"), int)
+            and isinstance(e.get("seconds"), int | float)}
+
+
+def _prepare_folder(out: Path, model: OSTrack, benchmark: Benchmark, mbpp: MBPPConfig | None,
+                    overwrite: bool) -> None:
+    """Create `out`, drop an interrupted run's temporary files, and check (or record) its settings; `overwrite`
+    with changed settings removes every earlier result of the benchmark (they would not belong to this run)."""
+    out.mkdir(parents=True, exist_ok=True)
+    remove_partials(out)
+    if not check_settings(out, run_settings(model, benchmark, mbpp), overwrite):
+        for name in benchmark.names():
+            (out / f"{name}.txt").unlink(missing_ok=True)
+        (out / TIMING_FILE).unlink(missing_ok=True)
 
 
 def evaluate_benchmark(
@@ -200,33 +259,70 @@ def evaluate_benchmark(
     skip_missing: bool = False,
     device: str | None = None,
     on_frame: Callable[[], None] | None = None,
+    overwrite: bool = False,
+    render: str | Path | None = None,
 ) -> EvalReport:
     """Track every sequence (or `names`) of `benchmark` under `root`, writing results and timing.json to `out`.
 
+    Resume: a sequence whose `<out>/<sequence>.txt` already holds one box per frame is kept, not re-tracked
+    (`EvalReport.kept`), unless `overwrite`; any other file (torn, short, foreign) is re-tracked. A folder tracked
+    with other weights or MBPP settings is refused unless `overwrite`.
     A sequence missing from `root`, with frames and ground truth of different lengths or an unreadable frame
     raises BenchmarkError naming it; with `skip_missing` it is left out (no result file) and listed in
-    `EvalReport.skipped`. `on_frame` is called after each frame (progress bars).
+    `EvalReport.skipped` and `<out>/skipped.json`. `on_frame` is called after each frame (progress bars; a kept
+    sequence advances it by its length). `render`: a folder for one MP4 per tracked sequence
+    (`uoht_data.evaluation.render`).
     """
     root, out = Path(root), Path(out)
     wanted = benchmark.names() if names is None else list(names)
     for name in wanted:
         benchmark.info(name)  # an unknown name fails before any tracking
     device = resolve_device(device)
+    _prepare_folder(out, model, benchmark, mbpp, overwrite)
+    if render is not None:
+        Path(render).mkdir(parents=True, exist_ok=True)
+        remove_partials(Path(render))
     tracker = Tracker(model, tracking_params(model), device=device)
-    out.mkdir(parents=True, exist_ok=True)
+    earlier = _earlier_timing(out)
     runs: list[SequenceRun] = []
+    kept: list[str] = []
     skipped: dict[str, str] = {}
     with torch.inference_mode():
         for name in wanted:
             try:
-                run = track_sequence(tracker, benchmark.load_sequence(root, name), mbpp, on_frame)
+                sequence = benchmark.load_sequence(root, name)
+                if not overwrite and is_complete(out / f"{name}.txt", len(sequence.frames)):
+                    kept.append(name)
+                    if on_frame is not None:
+                        for _ in sequence.frames:
+                            on_frame()
+                    continue
+                run = track_sequence(tracker, sequence, mbpp, on_frame)
             except BenchmarkError as exc:
                 if not skip_missing:
-                    raise
+                    raise BenchmarkError(f"{exc.message} (--skip-missing leaves such sequences out)", exc.path,
+                                         exc.line) from exc
                 skipped[name] = str(exc)
                 continue
             write_result(out / f"{name}.txt", run.boxes)
+            if render is not None:
+                from uoht_data.evaluation.render import render_sequence  # OpenCV's video writer, only when asked
+
+                render_sequence(Path(render) / f"{name}.mp4", sequence, run.boxes, run.top1)
             runs.append(run)
-    timing = timing_summary(runs, device, mbpp)
-    (out / "timing.json").write_text(json.dumps(timing, indent=1), encoding="utf-8")
-    return EvalReport(out, tuple(runs), skipped, timing)
+            _write_timing(out, runs, {n: earlier[n] for n in kept if n in earlier}, device, mbpp)
+    timing = _write_timing(out, runs, {n: earlier[n] for n in kept if n in earlier}, device, mbpp)
+    if skipped:
+        write_atomic(out / SKIPPED_FILE, json.dumps(skipped, indent=1) + "\n")
+    else:
+        (out / SKIPPED_FILE).unlink(missing_ok=True)
+    return EvalReport(out, tuple(runs), skipped, timing, tuple(kept))
+
+
+def _write_timing(out: Path, runs: Sequence[SequenceRun], kept: Mapping[str, Mapping[str, object]], device: str,
+                  mbpp: MBPPConfig | None) -> dict[str, object]:
+    """Rewrite timing.json with the tracked runs and the earlier entries of the `kept` sequences (after each
+    sequence, so that a killed run's timings survive for its resume)."""
+    timing = timing_summary(runs, device, mbpp, kept)
+    write_atomic(out / TIMING_FILE, json.dumps(timing, indent=1))
+    return timing
