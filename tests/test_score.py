@@ -1,5 +1,6 @@
 """One-pass evaluation against hand-computed values, result-file checks, and `uoht score` end to end."""
 
+import csv
 import json
 from pathlib import Path
 
@@ -10,6 +11,7 @@ from typer.testing import CliRunner
 from uoht_cli.app import app
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.report import curves_figure, plot_curves
 from uoht_data.evaluation.score import prepare_prediction, score_boxes, score_results
 from uoht_data.evaluation.synthetic import write_lookalike_benchmark
 
@@ -147,3 +149,72 @@ def test_cli_scores_a_synthetic_benchmark_end_to_end(tmp_path: Path) -> None:
     skipped = runner.invoke(app, ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root),
                                   "--results", str(shifted), "--skip-missing", "--json", str(out_json)])
     assert skipped.exit_code == 0 and json.loads(out_json.read_text())["num_sequences"] == 2
+
+
+def _two_runs(tmp_path: Path) -> tuple[Path, Path, Path]:
+    """A benchmark with GT (hand-computed above) as Video_0001 in subset "similar" and a perfect Video_0002,
+    and two result folders: `hand` (RESULT, then perfect) and `ideal` (perfect on both)."""
+    gt2 = np.array([[5, 5, 10, 10]] * 4, float)
+    root = _benchmark(tmp_path, {"Video_0001": GT, "Video_0002": gt2})
+    spec = json.loads((root / "benchmark.json").read_text())
+    spec["hand"]["subsets"] = {"similar": ["Video_0001"]}
+    (root / "benchmark.json").write_text(json.dumps(spec))
+    hand, ideal = tmp_path / "hand", tmp_path / "ideal"
+    for folder in (hand, ideal):
+        folder.mkdir()
+        np.savetxt(folder / "Video_0002.txt", gt2, fmt="%g", delimiter=",")
+    (hand / "Video_0001.txt").write_text(RESULT)
+    good = GT.copy()
+    good[2] = [3, 3, 3, 3]  # any box on the invalid frame
+    np.savetxt(ideal / "Video_0001.txt", good, fmt="%g", delimiter=",")
+    return root, hand, ideal
+
+
+def test_csv_and_paper_tables(tmp_path: Path) -> None:
+    root, hand, ideal = _two_runs(tmp_path)
+    csv_path = tmp_path / "out" / "seqs.csv"
+    base = ["score", "--benchmark", str(root / "benchmark.json"), "--root", str(root), "--results", str(hand),
+            "--results", str(ideal)]
+    result = CliRunner().invoke(app, [*base, "--csv", str(csv_path), "--table", "md"])
+    assert result.exit_code == 0, result.output
+    rows = list(csv.DictReader(csv_path.open()))
+    assert [(r["run"], r["sequence"], r["subsets"]) for r in rows] == [
+        ("hand", "Video_0001", "similar"), ("hand", "Video_0002", "other"), ("ideal", "Video_0001", "similar"),
+        ("ideal", "Video_0002", "other")]
+    assert float(rows[0]["auc"]) == pytest.approx(100 * 52 / 105, abs=1e-4)
+    assert float(rows[0]["precision"]) == pytest.approx(60.0) and float(rows[0]["norm_precision"]) == 60.0
+    # Perfect boxes pass 20 of 21 thresholds (IoU 1 is not above 1) and the invalid frame misses every one.
+    assert float(rows[2]["auc"]) == pytest.approx(100 * 80 / 105, abs=1e-4)
+    lines = [line for line in result.stdout.splitlines() if line.startswith("|")]
+    assert lines[0] == ("| run | all (2) AUC | all (2) P | all (2) P-Norm | similar (1) AUC | similar (1) P | "
+                        "similar (1) P-Norm | other (1) AUC | other (1) P | other (1) P-Norm |")
+    hand_all = (100 * 52 / 105 + 100 * 20 / 21) / 2
+    # Best per column in bold; a tie (both perfect on "other") is bold in both rows.
+    assert lines[2] == (f"| hand | {hand_all:.2f} | 80.00 | 80.00 | 49.52 | 60.00 | 60.00 | **95.24** | **100.00** | "
+                        "**100.00** |")
+    ideal_all = (100 * 80 / 105 + 100 * 20 / 21) / 2
+    assert lines[3].startswith(f"| ideal | **{ideal_all:.2f}** | **90.00** | **100.00** | **76.19** |")
+    latex = CliRunner().invoke(app, [*base, "--table", "latex"])
+    assert latex.exit_code == 0, latex.output
+    assert r"\multicolumn{3}{c}{similar (1)}" in latex.stdout and r"\end{tabular}" in latex.stdout
+    assert r"ideal & \textbf{85.71} & \textbf{90.00} & \textbf{100.00} & \textbf{76.19}" in latex.stdout
+    bad = CliRunner().invoke(app, [*base, "--table", "html"])
+    assert bad.exit_code == 2 and "--table must be md or latex" in bad.output
+
+
+def test_plots_keep_their_legends_off_the_curves(tmp_path: Path) -> None:
+    root, hand, ideal = _two_runs(tmp_path)
+    report = score_results(load_benchmark(root / "benchmark.json"), root, [hand, ideal])
+    figure = curves_figure(report)
+    figure.canvas.draw()
+    titles = [ax.get_title() for ax in figure.axes]
+    assert [t.split(":")[0] for t in titles] == ["Success plot (AUC)", "Precision plot (at 20 px)",
+                                                  "Normalised precision plot (at 0.20)"]
+    precision_axes = figure.axes[1]
+    assert [line.get_label() for line in precision_axes.get_lines()] == ["[90.00] ideal", "[80.00] hand"]
+    np.testing.assert_allclose(precision_axes.get_lines()[1].get_ydata()[20], 80.0)
+    for ax in figure.axes:
+        legend, frame = ax.get_legend().get_window_extent(), ax.get_window_extent()
+        assert not legend.overlaps(frame), ax.get_title()
+    path = plot_curves(report, tmp_path / "curves.svg")
+    assert b"Precision plot" in path.read_bytes()

@@ -8,8 +8,10 @@ import typer
 from rich.table import Table
 
 from uoht_cli.output import exit_codes, out_file, output, table
+from uoht_data.errors import UohtError
 from uoht_data.evaluation.benchmarks import load_benchmark
-from uoht_data.evaluation.score import NORM_PRECISION_THRESHOLDS, SUCCESS_THRESHOLDS, ScoreReport, score_results
+from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
+from uoht_data.evaluation.score import ScoreReport, score_results
 
 _PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
 
@@ -20,8 +22,13 @@ def score_command(
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
     results: Annotated[list[Path], typer.Option(help="Folder of <sequence>.txt results; repeat to compare several.")],
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
-    plot: Annotated[Path | None, typer.Option(help="Write success and normalised-precision curves "
+    plot: Annotated[Path | None, typer.Option(help="Write the success, precision and normalised-precision plots "
                                                    "(.png, .pdf or .svg).")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Write the per-sequence scores (every run) as CSV "
+                                                               "here.")] = None,
+    table_format: Annotated[str | None, typer.Option("--table", help="Print the per-run summary (AUC, P, P-Norm per "
+                                                                     "subset) as md or latex, for a paper, instead "
+                                                                     "of the console table.")] = None,
     exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size, instead of "
                                                        "OSTrack's convention (they stay in).")] = False,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
@@ -40,19 +47,30 @@ def score_command(
             out_file(json_out, (".json",), "--json")
         if plot is not None:
             out_file(plot, _PLOT_SUFFIXES, "--plot")
+        if csv_out is not None:
+            out_file(csv_out, (".csv",), "--csv")
+        if table_format is not None and table_format not in TABLE_FORMATS:
+            raise UohtError(f"--table must be {' or '.join(TABLE_FORMATS)}, got {table_format!r}")
         bench = load_benchmark(benchmark)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
     for warning in report.warnings:
         console.warn(warning)
     if report.skipped:
         console.warn(f"skipped {len(report.skipped)} missing sequence(s): {', '.join(report.skipped)}")
-    console.show(_table(report))
+    if table_format is None:
+        console.show(_table(report))
+    else:
+        for line in format_table(report, table_format).splitlines():  # one result line each (printed literally)
+            console.result(line)
     if json_out is not None:
         json_out.write_text(json.dumps(report.to_json(), indent=1), encoding="utf-8")
         console.wrote(json_out, "scores (JSON)")
+    if csv_out is not None:
+        write_csv(report, csv_out)
+        console.wrote(csv_out, "per-sequence scores (CSV)")
     if plot is not None:
-        _plot(report, plot)
-        console.wrote(plot, "success and normalised-precision curves")
+        plot_curves(report, plot)
+        console.wrote(plot, "success, precision and normalised-precision plots")
 
 
 def _table(report: ScoreReport) -> Table:
@@ -70,29 +88,3 @@ def _table(report: ScoreReport) -> Table:
                          f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
                          end_section=k == len(parts) - 1)
     return grid
-
-
-def _plot(report: ScoreReport, path: Path) -> None:
-    """Success (legend: AUC) and normalised-precision (legend: value at 0.20) curves, like UOSTrack's Fig. 15."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_success, ax_norm) = plt.subplots(1, 2, figsize=(11, 4.5))
-    for label, scores in zip(report.labels, report.scores, strict=True):
-        curves, summary = scores.curves(), scores.summary()
-        ax_success.plot(SUCCESS_THRESHOLDS, curves["success"], label=f"{label} [{summary['auc']:.2f}]")
-        ax_norm.plot(NORM_PRECISION_THRESHOLDS, curves["norm_precision"],
-                     label=f"{label} [{summary['norm_precision']:.2f}]")
-    for ax, title, xlabel in ((ax_success, "Success plot (AUC)", "Overlap threshold"),
-                              (ax_norm, "Normalised precision plot (at 0.20)", "Normalised location error threshold")):
-        ax.set_title(f"{title}: {report.benchmark.name}")
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("Rate (%)")
-        ax.set_ylim(0, 100)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="lower left" if ax is ax_success else "lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
