@@ -6,20 +6,24 @@ from typing import Annotated
 import typer
 
 from uoht_cli.output import exit_codes, output
-from uoht_data.demo.pipeline import DemoConfig, run_demo
+from uoht_data.demo.pipeline import DEFAULT_STEPS, DemoConfig, run_demo
 
 
 def demo_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the data, manifests, run and report.")] = Path(
         "runs/demo"),
-    minutes: Annotated[float, typer.Option(min=0.05, help="Training budget in minutes (wall clock).")] = 3.0,
+    steps: Annotated[int, typer.Option(min=1, help="Training steps (batch 8): a fixed count makes the report's "
+                                                   "numbers the same on every run.")] = DEFAULT_STEPS,
+    minutes: Annotated[float | None, typer.Option(min=0.01, help="Upper bound on training time (wall clock): stops "
+                                                                 "early, after an epoch, and the report says so.")
+                       ] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the synthetic data, sampling and training.")] = 0,
 ) -> None:
     """Run the whole pipeline end to end on synthetic data it writes itself, and write OUT/report.md.
 
     Writes small LaSOT/GOT-10k/COCO/RUOD-layout datasets and a UTB180-layout look-alike benchmark, builds both
-    recipes' manifests, reports their balance, previews UOHT pairs, trains the tiny OSTrack for --minutes, evaluates
-    it with and without MBPP and scores both.
+    recipes' manifests, reports their balance, previews UOHT pairs, trains the tiny OSTrack for --steps steps,
+    evaluates it with and without MBPP and scores both.
     """
     from uoht_cli.app import app  # the demo runs the real sub-commands
 
@@ -30,5 +34,5 @@ def demo_command(
         return 0 if code is None else int(code)
 
     with exit_codes(console):
-        report = run_demo(DemoConfig(out=out, minutes=minutes, seed=seed), invoke, console.info)
+        report = run_demo(DemoConfig(out=out, steps=steps, minutes=minutes, seed=seed), invoke, console.info)
     console.wrote(report, "demo report (data, manifests, run, results and plots beside it)")

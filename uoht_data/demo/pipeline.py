@@ -2,6 +2,11 @@
 
 Each stage is the real `uoht` sub-command run in-process, so the demo shows exactly what a user's commands do;
 the report quotes only numbers read back from the artefacts those commands wrote.
+
+Reproducible: training runs a fixed number of steps (`DemoConfig.steps`), laid out as whole epochs of a
+`uoht train` config (`epochs` x `samples_per_epoch` / `batch_size` = steps), so for the same seed the losses, the
+tracked boxes and the scores are the same run after run; only the times differ. `minutes` is an upper bound only:
+training that reaches it stops after the current epoch, and the report says the result is not the reproducible one.
 """
 
 import json
@@ -18,15 +23,45 @@ OSTRACK_SOURCES = ("lasot", "got10k", "coco")  # the demo's stand-ins for OSTrac
 UNDERWATER_SOURCE = "ruod"
 
 
+DEFAULT_STEPS = 1500  # tiny OSTrack, batch 8: where MBPP's gain on the look-alike similar subset is clear
+MAX_EPOCHS = 10  # the steps are split into at most this many epochs (each writes a checkpoint)
+
+
 @dataclass(frozen=True)
 class DemoConfig:
-    """The demo's knobs: output folder, training budget and seed."""
+    """The demo's knobs: output folder, training steps (and an optional wall-clock cap) and seed."""
 
     out: Path
-    minutes: float = 3.0  # training wall-clock budget; the whole demo takes about this plus ~1-2 minutes
+    steps: int = DEFAULT_STEPS
+    minutes: float | None = None  # upper bound on training time: stops early (after an epoch) and the report says so
     seed: int = 0
     batch_size: int = 8
     num_workers: int = 0  # 2 CPU cores: the main process already uses both for the model
+
+    def __post_init__(self) -> None:
+        if self.steps < 1:
+            raise UohtError(f"the demo needs at least one training step, got steps = {self.steps}")
+        if self.minutes is not None and not self.minutes > 0:
+            raise UohtError(f"minutes must be positive, got {self.minutes}")
+
+
+def epoch_layout(steps: int, max_epochs: int = MAX_EPOCHS) -> tuple[int, int]:
+    """(epochs, steps per epoch) with epochs x steps per epoch = `steps` exactly: the most epochs up to
+    `max_epochs` that divide `steps` (1,500 -> 10 x 150; a prime count -> 1 epoch)."""
+    epochs = max(e for e in range(1, min(max_epochs, steps) + 1) if steps % e == 0)
+    return epochs, steps // epochs
+
+
+def train_config_text(manifest: Path, config: DemoConfig) -> str:
+    """The demo's `uoht train` config: tiny OSTrack, `config.steps` steps as whole epochs, OSTrack's schedule
+    scaled to those epochs (lr drop at 80 %, candidate elimination from 20/300 over 80/300 of them)."""
+    epochs, per_epoch = epoch_layout(config.steps)
+    ce_start, ce_warm = max(1, round(epochs * 20 / 300)), round(epochs * 80 / 300)
+    cap = "" if config.minutes is None else f"max_minutes = {config.minutes}\n"
+    return (f'manifest = "{manifest}"\n[model]\nsize = "tiny"\n[train]\nepochs = {epochs}\n'
+            f"samples_per_epoch = {config.batch_size * per_epoch}\nbatch_size = {config.batch_size}\n"
+            f"num_workers = {config.num_workers}\nseed = {config.seed}\nce_start_epoch = {ce_start}\n"
+            f"ce_warm_epochs = {ce_warm}\n{cap}")
 
 
 @dataclass
@@ -84,23 +119,31 @@ def run_demo(config: DemoConfig, invoke: Callable[[list[str]], int], say: Callab
                          "--plot", str(out / "balance.png")])
     stage("3. pair preview", ["preview-pairs", str(out / "manifests" / "uoht"), "--out", str(out / "pairs-ruod.png"),
                               "-n", "16", "--source", UNDERWATER_SOURCE, "--seed", str(config.seed)])
+    train_and_score(out, out / "manifests" / "uoht", data.benchmark, config, stage)
+    steps = _training_summary(out / "run")["steps"]
+    if steps < config.steps:
+        say(f"training stopped early by --minutes {config.minutes:g}: {steps} of {config.steps} steps; the scores "
+            "are not the reproducible ones")
+    say("== 6. report")
+    return write_report(out, log, config.steps)
+
+
+def train_and_score(out: Path, manifest: Path, benchmark: Path, config: DemoConfig,
+                    stage: Callable[[str, list[str]], None]) -> None:
+    """Stages 4-5 into `out`: train on `manifest` (out/train.toml, out/run), track `benchmark` with and without
+    MBPP (out/results/<mode>) and score both (out/scores.json, out/curves.png). `stage(title, args)` runs one
+    `uoht` command line."""
+    out.mkdir(parents=True, exist_ok=True)
     train_config = out / "train.toml"
-    train_config.write_text(
-        f'manifest = "{out / "manifests" / "uoht"}"\n[model]\nsize = "tiny"\n[train]\nepochs = 1000\n'
-        f"samples_per_epoch = {config.batch_size * 16}\nbatch_size = {config.batch_size}\n"
-        f"num_workers = {config.num_workers}\nseed = {config.seed}\nmax_minutes = {config.minutes}\n",
-        encoding="utf-8")
+    train_config.write_text(train_config_text(manifest, config), encoding="utf-8")
     stage("4. training", ["train", str(train_config), "--out", str(out / "run")])
     checkpoint = out / "run" / "last.pt"
-    bench = data.benchmark
     for mode in ("no-mbpp", "mbpp"):
-        stage("5. evaluation", ["eval", str(checkpoint), "--benchmark", str(bench / "benchmark.json"),
-                                "--root", str(bench), "--out", str(out / "results" / mode), f"--{mode}"])
-    stage("5. evaluation", ["score", "--benchmark", str(bench / "benchmark.json"), "--root", str(bench),
+        stage("5. evaluation", ["eval", str(checkpoint), "--benchmark", str(benchmark / "benchmark.json"),
+                                "--root", str(benchmark), "--out", str(out / "results" / mode), f"--{mode}"])
+    stage("5. evaluation", ["score", "--benchmark", str(benchmark / "benchmark.json"), "--root", str(benchmark),
                             "--results", str(out / "results" / "no-mbpp"), "--results", str(out / "results" / "mbpp"),
                             "--json", str(out / "scores.json"), "--plot", str(out / "curves.png")])
-    say("== 6. report")
-    return write_report(out, log)
 
 
 MARKER = ".uoht-demo"  # written first, so that a rerun (even after a failed run) may clear the folder
@@ -123,15 +166,21 @@ def _load(path: Path) -> dict:
 
 
 def _training_summary(run: Path) -> dict[str, float]:
-    """Loss of the first and last epoch (means over their steps), steps, samples/s and data wait, from metrics."""
+    """Loss of the first and last epoch (means over their steps), steps, throughput and data wait, from metrics.
+
+    Throughput is all samples over all step time, and the data wait its share of all step time: ratios of totals,
+    not means of per-step rates (a mean of rates over-weights the fast steps).
+    """
     rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text(encoding="utf-8").splitlines() if line]
     epochs = sorted({r["epoch"] for r in rows})
     first = [r["loss"] for r in rows if r["epoch"] == epochs[0]]
     last = [r["loss"] for r in rows if r["epoch"] == epochs[-1]]
+    step_time = sum(r["step_time_s"] for r in rows)
+    samples = sum(r["samples_per_s"] * r["step_time_s"] for r in rows)  # = batch size x processes, per step
+    wait = sum(r["data_wait_fraction"] * r["step_time_s"] for r in rows)
     return {"epochs": len(epochs), "steps": len(rows), "first_loss": sum(first) / len(first),
-            "last_loss": sum(last) / len(last),
-            "samples_per_s": sum(r.get("samples_per_s", 0.0) for r in rows) / len(rows),
-            "data_wait": sum(r.get("data_wait_fraction", 0.0) for r in rows) / len(rows)}
+            "last_loss": sum(last) / len(last), "samples": samples, "step_time_s": step_time,
+            "samples_per_s": samples / step_time, "data_wait": wait / step_time}
 
 
 def _score_rows(scores: dict) -> list[tuple[str, str, float, float, float]]:
@@ -145,8 +194,8 @@ def _score_rows(scores: dict) -> list[tuple[str, str, float, float, float]]:
     return rows
 
 
-def write_report(out: Path, log: StageLog) -> Path:
-    """`report.md`: every artefact linked, with the numbers read back from them."""
+def write_report(out: Path, log: StageLog, steps: int) -> Path:
+    """`report.md`: every artefact linked, with the numbers read back from them; `steps`: the steps asked for."""
     balance = {r: _load(out / f"balance-{r}.json") for r in ("ostrack", "uoht")}
     manifests = {r: _load(out / "manifests" / r / "manifest.json") for r in ("ostrack", "uoht")}
     train = _training_summary(out / "run")
@@ -169,11 +218,11 @@ def write_report(out: Path, log: StageLog) -> Path:
               "side by side:", "", "![balance](balance.png)", "", "## 3. UOHT pairs from the underwater detection set",
               "", "Template (yellow box) and augmented search crop (green box), applied augmentations under each:", "",
               "![pairs](pairs-ruod.png)", "", "## 4. Training (tiny OSTrack, CPU)", "",
-              f"{train['epochs']} epochs, {train['steps']} steps, {train['samples_per_s']:.1f} samples/s, data wait "
-              f"{100 * train['data_wait']:.1f} % of step time. Mean loss (focal + 2 GIoU + 5 L1) fell from "
-              f"{train['first_loss']:.3f} in the first epoch to {train['last_loss']:.3f} in the last. The data, the "
-              "sample stream and the initialisation are seeded, but the budget is wall-clock time, so the number of "
-              "steps (and the scores below) depend on the machine's speed.", "",
+              f"{train['epochs']} epochs, {train['steps']} steps: {train['samples']:.0f} samples in "
+              f"{train['step_time_s']:.1f} s of steps, {train['samples_per_s']:.1f} samples/s, data wait "
+              f"{100 * train['data_wait']:.1f} % of the step time. Mean loss (focal + 2 GIoU + 5 L1) went from "
+              f"{train['first_loss']:.3f} in the first epoch to {train['last_loss']:.3f} in the last. "
+              + _reproducibility(train["steps"], steps), "",
               "Metrics: [metrics.jsonl](run/metrics.jsonl), checkpoint [last.pt](run/last.pt), resolved config "
               "[config.toml](run/config.toml).", "", "![loss](run/loss.png)", "",
               "## 5. Evaluation on the look-alike benchmark (UTB180 layout)", "",
@@ -190,6 +239,16 @@ def write_report(out: Path, log: StageLog) -> Path:
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path
+
+
+def _reproducibility(done: int, asked: int) -> str:
+    """Whether this run's numbers are the reproducible ones (all the steps asked for were trained)."""
+    if done >= asked:
+        return ("The data, the sample stream, the initialisation and the number of steps are fixed by the seed and "
+                "`--steps`, so the losses and scores in this report are the same on every run with these settings "
+                "on this machine's CPU; only the times differ.")
+    return (f"**Stopped early** by `--minutes` after {done} of {asked} steps: the losses and scores below depend on "
+            "this machine's speed and are not the reproducible ones.")
 
 
 def _verdict(rows: list[tuple[str, str, float, float, float]]) -> str:
