@@ -245,8 +245,8 @@ def _reproducibility(done: int, asked: int) -> str:
     """Whether this run's numbers are the reproducible ones (all the steps asked for were trained)."""
     if done >= asked:
         return ("The data, the sample stream, the initialisation and the number of steps are fixed by the seed and "
-                "`--steps`, so the losses and scores in this report are the same on every run with these settings "
-                "on this machine's CPU; only the times differ.")
+                "`--steps`, so the losses and scores in this report are the same on every run with these settings; "
+                "only the times differ (CPUs with other vector units may differ in the last bits of a float).")
     return (f"**Stopped early** by `--minutes` after {done} of {asked} steps: the losses and scores below depend on "
             "this machine's speed and are not the reproducible ones.")
 
@@ -262,6 +262,6 @@ def _verdict(rows: list[tuple[str, str, float, float, float]]) -> str:
     gain = auc[(mbpp, "similar")] - auc[(plain, "similar")]
     if gain > 0.5:
         return (f"On the similar subset MBPP raised AUC by {gain:.2f} points over the max-response rule.")
-    return (f"On the similar subset MBPP changed AUC by {gain:+.2f} points: within the demo's budget the tiny model "
+    return (f"On the similar subset MBPP changed AUC by {gain:+.2f} points: in the steps it trained, the tiny model "
             "has not learnt a score map good enough for MBPP's candidates to help. This is the honest outcome of a "
             "few CPU minutes, not the paper's setting (ViT-B, 300 epochs on GPUs).")
