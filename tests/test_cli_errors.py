@@ -111,7 +111,31 @@ CASES = [
     ("score missing results", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
                                             str(w.benchmark), "--results", str(t / "res[/b]")], 2, ["res[/b]"]),
     ("demo into a user's folder", lambda w, t: ["demo", "--out", str(w.root)], 2, ["b]", ".uoht-demo"]),
+    ("eval --render is a file", lambda w, t: [*_eval(w, t, w.checkpoint), "--render", str(w.spec)], 2, ["spec.toml"]),
+    ("eval Latin-1 benchmark", lambda w, t: ["eval", str(w.checkpoint), "--benchmark", _latin1(t), "--root",
+                                             str(w.benchmark), "--out", str(t / "res")], 2, ["b[x].json", "UTF-8"]),
+    ("score subsets not a list", lambda w, t: ["score", "--benchmark", _bad_subsets(t), "--root", str(w.benchmark),
+                                               "--results", str(w.benchmark)], 2, ["b[x].json", "mine.subsets.x"]),
+    ("score --csv .txt", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
+                                       str(w.benchmark), "--results", str(w.benchmark), "--csv", str(t / "s[/b].txt")],
+     2, ["s[/b].txt", ".csv"]),
+    ("score --table html", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
+                                         str(w.benchmark), "--results", str(w.benchmark), "--table", "[html]"], 2,
+     ["--table must be md or latex", "[html]"]),
 ]
+
+
+def _latin1(t: Path) -> str:
+    path = t / "b[x].json"
+    path.write_bytes('{"Blåhaj": {"sequences": {}}}'.encode("latin-1"))
+    return str(path)
+
+
+def _bad_subsets(t: Path) -> str:
+    path = t / "b[x].json"
+    entry = {"path": "a", "first": 1, "last": 2, "anno": "a.txt"}
+    path.write_text(json.dumps({"mine": {"sequences": {"A": entry}, "subsets": {"x": 5}}}), encoding="utf-8")
+    return str(path)
 
 
 def _write(path: Path, text: str) -> str:
