@@ -212,6 +212,7 @@ def test_plots_keep_their_legends_off_the_curves(tmp_path: Path) -> None:
                                                   "Normalised precision plot (at 0.20)"]
     precision_axes = figure.axes[1]
     assert [line.get_label() for line in precision_axes.get_lines()] == ["[90.00] ideal", "[80.00] hand"]
+    assert [line.get_color() for line in precision_axes.get_lines()] == ["C1", "C0"]  # a run keeps its colour
     np.testing.assert_allclose(precision_axes.get_lines()[1].get_ydata()[20], 80.0)
     for ax in figure.axes:
         legend, frame = ax.get_legend().get_window_extent(), ax.get_window_extent()

@@ -119,9 +119,11 @@ def curves_figure(report: ScoreReport) -> "Figure":
                "Normalised location error threshold"))
     for ax, (curve, value, thresholds, title, xlabel) in zip(axes, panels, strict=True):
         # Legend entries in the order of the value, best first, as trackers are ranked in the papers' figures.
-        ranked = sorted(zip(report.labels, report.scores, strict=True), key=lambda item: -item[1].summary()[value])
-        for label, scores in ranked:
-            ax.plot(thresholds, scores.curves()[curve], label=f"[{scores.summary()[value]:.2f}] {label}")
+        # A run keeps its colour in every panel.
+        runs = list(enumerate(zip(report.labels, report.scores, strict=True)))
+        for index, (label, scores) in sorted(runs, key=lambda item: -item[1][1].summary()[value]):
+            ax.plot(thresholds, scores.curves()[curve], color=f"C{index % 10}",
+                    label=f"[{scores.summary()[value]:.2f}] {label}")
         ax.set_title(f"{title}: {report.benchmark.name}", fontsize=10)
         ax.set_xlabel(xlabel)
         ax.set_ylabel("Rate (%)")
