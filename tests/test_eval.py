@@ -333,20 +333,25 @@ def test_render_writes_one_video_per_sequence(bench: tuple[Path, list[str]], che
     for flags in (["--no-mbpp"], ["--mbpp"]):
         videos = tmp_path / flags[0]
         code, output = _run(str(checkpoints["random"]), "--benchmark", str(root / "benchmark.json"), "--root",
-                            str(root), "--out", str(tmp_path / f"res{flags[0]}"), "--render", str(videos), *flags)
+                            str(root), "--out", str(tmp_path / f"res{flags[0]}"), "--render", str(videos),
+                            "--sequences", ",".join(names[:2]), *flags)
         assert code == 0 and f"wrote {videos}" in output.replace("\n", ""), output
-        assert sorted(p.stem for p in videos.glob("*.mp4")) == sorted(names)
+        assert sorted(p.name for p in videos.glob("*.mp4")) == [f"{n}.mp4" for n in names[:2]]
         capture = cv2.VideoCapture(str(videos / f"{names[0]}.mp4"))
         frames = []
         while True:
             ok, frame = capture.read()
             if not ok:
                 break
-            frames.append(frame)
+            frames.append(frame.astype(int))
         capture.release()
         assert len(frames) == FRAMES and frames[0].shape[:2] == (128, 192)
         # Frame 1: the ground-truth rectangle is drawn in green on its left edge (video compression blurs it).
         x, y, w, h = read_boxes(root / names[0] / "groundtruth_rect.txt")[0]
         edge = frames[0][round(y + h / 2) - 1: round(y + h / 2) + 2, round(x) - 1: round(x) + 2].reshape(-1, 3)
-        blue, green, red = edge.astype(int).mean(axis=0)
+        blue, green, red = edge.mean(axis=0)
         assert green > 120 and green > blue + 40 and green > red + 40, (blue, green, red)
+        # MBPP's box (magenta) is drawn only with --mbpp.
+        later = np.stack(frames[1:])[:, 20:]  # below the legend strip
+        magenta = ((later[..., 0] > 150) & (later[..., 2] > 150) & (later[..., 1] < 110)).sum()
+        assert (magenta > 50) == (flags[0] == "--mbpp"), magenta
