@@ -228,12 +228,13 @@ def run_settings(model: OSTrack, benchmark: Benchmark, mbpp: MBPPConfig | None) 
 
 
 def _earlier_timing(out: Path) -> dict[str, Mapping[str, object]]:
-    """The per-sequence entries of the folder's previous timing.json (well-formed ones; none if absent)."""
+    """The previous timing.json's entries of the sequences whose result file is still complete (those a rerun
+    keeps unless it re-tracks them); none if there is no readable timing.json."""
     sequences = (read_json(out / TIMING_FILE) or {}).get("sequences")
     if not isinstance(sequences, dict):
         return {}
     return {n: e for n, e in sequences.items() if isinstance(e, dict) and isinstance(e.get("frames"), int)
-            and isinstance(e.get("seconds"), int | float)}
+            and isinstance(e.get("seconds"), int | float) and is_complete(out / f"{n}.txt", e["frames"])}
 
 
 def _prepare_folder(out: Path, model: OSTrack, benchmark: Benchmark, mbpp: MBPPConfig | None,
@@ -310,8 +311,9 @@ def evaluate_benchmark(
 
                 render_sequence(Path(render) / f"{name}.mp4", sequence, run.boxes, run.top1)
             runs.append(run)
-            _write_timing(out, runs, {n: earlier[n] for n in kept if n in earlier}, device, mbpp)
-    timing = _write_timing(out, runs, {n: earlier[n] for n in kept if n in earlier}, device, mbpp)
+            earlier.pop(name, None)
+            _write_timing(out, runs, earlier, device, mbpp)
+    timing = _write_timing(out, runs, earlier, device, mbpp)
     if skipped:
         write_atomic(out / SKIPPED_FILE, json.dumps(skipped, indent=1) + "\n")
     else:
@@ -319,10 +321,10 @@ def evaluate_benchmark(
     return EvalReport(out, tuple(runs), skipped, timing, tuple(kept))
 
 
-def _write_timing(out: Path, runs: Sequence[SequenceRun], kept: Mapping[str, Mapping[str, object]], device: str,
+def _write_timing(out: Path, runs: Sequence[SequenceRun], earlier: Mapping[str, Mapping[str, object]], device: str,
                   mbpp: MBPPConfig | None) -> dict[str, object]:
-    """Rewrite timing.json with the tracked runs and the earlier entries of the `kept` sequences (after each
-    sequence, so that a killed run's timings survive for its resume)."""
-    timing = timing_summary(runs, device, mbpp, kept)
+    """Rewrite timing.json with the tracked runs and the `earlier` entries of the results not re-tracked (after
+    each sequence, so that a killed run's timings survive for its resume): it covers every result in the folder."""
+    timing = timing_summary(runs, device, mbpp, earlier)
     write_atomic(out / TIMING_FILE, json.dumps(timing, indent=1))
     return timing
