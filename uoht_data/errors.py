@@ -47,3 +47,8 @@ class CheckpointError(UohtError):
 
 class TrainError(UohtError):
     """A training run cannot start or resume: invalid config (TOML or flags), run folder in the way, no last.pt."""
+
+
+class DeployError(UohtError):
+    """Deployment cannot go on: unreadable video / image folder / camera, a bad init box, the [deploy] extra
+    missing, or an ONNX file that does not fit the tracker."""

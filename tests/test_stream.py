@@ -1,0 +1,86 @@
+"""StreamTracker: the same boxes as `uoht eval` on a look-alike benchmark sequence, bad init boxes, reset."""
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from uoht_data.errors import DeployError
+from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.synthetic import write_lookalike_benchmark
+from uoht_data.evaluation.track import evaluate_benchmark
+from uoht_data.mbpp import MBPPConfig
+from uoht_data.tracker import StreamTracker, TrackResult
+from uoht_data.tracker.checkpoint import save_checkpoint, tracker_from_checkpoint
+from uoht_data.tracker.model import create_tracker
+
+
+@pytest.fixture(scope="module")
+def bench(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[str]]:
+    root = tmp_path_factory.mktemp("stream")
+    names = write_lookalike_benchmark(root / "bench", num_sequences=2, seed=3, num_frames=14)
+    torch.manual_seed(0)
+    checkpoint = save_checkpoint(root / "tiny.pt", create_tracker("tiny"))
+    return root, checkpoint, names
+
+
+def _frames(root: Path, name: str) -> list[np.ndarray]:
+    return [cv2.imread(str(p)) for p in sorted((root / "bench" / name / "imgs").iterdir(), key=lambda p: int(p.stem))]
+
+
+@pytest.mark.parametrize("mbpp", [False, True], ids=["dbpp", "mbpp"])
+def test_stream_gives_the_boxes_uoht_eval_gives(bench: tuple[Path, Path, list[str]], mbpp: bool) -> None:
+    root, checkpoint, names = bench
+    settings = MBPPConfig() if mbpp else None
+    report = evaluate_benchmark(tracker_from_checkpoint(checkpoint), load_benchmark(str(root / "bench" /
+                                "benchmark.json")), root / "bench", root / f"res-{mbpp}", mbpp=settings,
+                                device="cpu")
+    overrides = 0
+    for run in report.runs:
+        frames = _frames(root, run.name)
+        stream = StreamTracker.from_checkpoint(checkpoint, mbpp=mbpp)
+        stream.initialize(frames[0], run.boxes[0])
+        results = [stream.track(frame) for frame in frames[1:]]
+        assert all(isinstance(r, TrackResult) and 0.0 <= r.score <= 1.0 for r in results)
+        np.testing.assert_array_equal(np.array([r.box for r in results]), run.boxes[1:])
+        overrides += sum(r.mbpp_override for r in results)
+    # Without MBPP nothing can override; with it the untrained tracker's jumps trip the motion gate.
+    assert (overrides > 0) == mbpp
+
+
+def test_reset_then_initialize_starts_over(bench: tuple[Path, Path, list[str]]) -> None:
+    root, checkpoint, names = bench
+    frames = _frames(root, names[0])
+    box = (40.0, 50.0, 28.0, 18.0)
+    stream = StreamTracker.from_checkpoint(checkpoint)
+    stream.initialize(frames[0], box)
+    first = [stream.track(f) for f in frames[1:6]]
+    stream.reset()
+    with pytest.raises(DeployError, match="before initialize"):
+        stream.track(frames[1])
+    stream.initialize(frames[0], box)
+    assert [stream.track(f) for f in frames[1:6]] == first
+
+
+@pytest.mark.parametrize(("box", "text"), [
+    ((500.0, 10.0, 20.0, 20.0), "outside the 192x128 frame"),
+    ((-30.0, 10.0, 20.0, 20.0), "outside"),
+    ((10.0, 10.0, 0.0, 20.0), "has no size"),
+    ((10.0, 10.0, float("nan"), 20.0), "finite"),
+    ((10.0, 10.0, 20.0), "4 finite numbers"),
+])
+def test_a_bad_init_box_is_one_line(bench: tuple[Path, Path, list[str]], box: tuple[float, ...], text: str) -> None:
+    root, checkpoint, names = bench
+    stream = StreamTracker.from_checkpoint(checkpoint)
+    with pytest.raises(DeployError, match=text) as caught:
+        stream.initialize(_frames(root, names[0])[0], box)
+    assert "\n" not in str(caught.value)
+
+
+def test_a_frame_that_is_not_bgr_uint8_is_refused(bench: tuple[Path, Path, list[str]]) -> None:
+    _, checkpoint, _ = bench
+    stream = StreamTracker.from_checkpoint(checkpoint)
+    with pytest.raises(DeployError, match="uint8 BGR"):
+        stream.initialize(np.zeros((64, 64), np.uint8), (10, 10, 20, 20))
