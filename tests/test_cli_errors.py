@@ -110,6 +110,18 @@ CASES = [
                                         str(t / "c[/b].xyz")], 2, ["c[/b].xyz"]),
     ("score missing results", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
                                             str(w.benchmark), "--results", str(t / "res[/b]")], 2, ["res[/b]"]),
+    ("track bad --init", lambda w, t: _track(w, "1,2,[x]"), 2, ["--init", "1,2,[x]"]),
+    ("track --init outside the frame", lambda w, t: _track(w, "5000,5,10,10"), 2, ["outside the"]),
+    ("track --init without size", lambda w, t: _track(w, "5,5,0,10"), 2, ["has no size"]),
+    ("track missing source", lambda w, t: ["track", str(t / "no[/b]video.mp4"), "--checkpoint", str(w.checkpoint),
+                                           "--init", "1,1,5,5"], 2, ["no[/b]video.mp4"]),
+    ("track unreadable video", lambda w, t: ["track", _write(t / "v[x].mp4", "not a video"), "--checkpoint",
+                                             str(w.checkpoint), "--init", "1,1,5,5"], 2, ["v[x].mp4", "cannot open"]),
+    ("track --out .csv", lambda w, t: _track(w, "1,1,5,5") + ["--out", str(t / "b[x].csv")], 2, ["b[x].csv", ".txt"]),
+    ("export text checkpoint", lambda w, t: ["export", str(_bad_files(t)["text"]), "--onnx", str(t / "m.onnx")], 2,
+     ["text[x].pt"]),
+    ("export --onnx .xyz", lambda w, t: ["export", str(w.checkpoint), "--onnx", str(t / "m[/b].xyz")], 2,
+     ["m[/b].xyz", ".onnx"]),
     ("demo into a user's folder", lambda w, t: ["demo", "--out", str(w.root)], 2, ["b]", ".uoht-demo"]),
 ]
 
@@ -123,6 +135,10 @@ def _write(path: Path, text: str) -> str:
 def _eval(w: World, t: Path, checkpoint: Path) -> list[str]:
     return ["eval", str(checkpoint), "--benchmark", str(w.benchmark / "benchmark.json"), "--root", str(w.benchmark),
             "--out", str(t / "res")]
+
+
+def _track(w: World, init: str) -> list[str]:
+    return ["track", str(w.benchmark / "Video_0001" / "imgs"), "--checkpoint", str(w.checkpoint), "--init", init]
 
 
 def _truncated(w: World, t: Path) -> Path:
@@ -150,7 +166,8 @@ def test_bad_input_is_one_literal_line_in_process(world: World, tmp_path: Path, 
 
 
 SUBPROCESS_CASES = ["spec typo [modle]", "stats missing manifest", "preview --out .webpx", "eval text checkpoint",
-                    "score --plot .xyz", "train config typo [modle]"]
+                    "score --plot .xyz", "train config typo [modle]",
+                    "track bad --init", "track unreadable video"]
 
 
 @pytest.mark.parametrize("name", SUBPROCESS_CASES)

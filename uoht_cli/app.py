@@ -6,8 +6,10 @@ import typer
 
 from uoht_cli import build, demo, stats
 from uoht_cli import eval as eval_cli
+from uoht_cli import export as export_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
+from uoht_cli import track as track_cli
 from uoht_cli import train as train_cli
 from uoht_cli.output import exit_codes, output
 from uoht_data import __version__
@@ -41,6 +43,8 @@ app.command("preview-pairs")(preview_cli.preview_pairs_command)
 app.command("train")(train_cli.train_command)
 app.command("eval")(eval_cli.eval_command)
 app.command("score")(score_cli.score_command)
+app.command("track")(track_cli.track_command)
+app.command("export")(export_cli.export_command)
 app.command("demo")(demo.demo_command)
 
 def main() -> None:

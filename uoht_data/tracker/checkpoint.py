@@ -66,7 +66,7 @@ def read_weights_file(path: str | Path) -> dict[str, object]:
             "torch.save({'net': torch.load(f, weights_only=False)['net']}, out) with code you trust",
             path,
         ) from exc
-    except (RuntimeError, EOFError, OSError, ValueError) as exc:
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError) as exc:  # KeyError: garbage read as a pickle
         raise CheckpointError(f"cannot read weights: {exc}", path) from exc
     if not isinstance(content, dict):
         raise CheckpointError(f"expected a dict at the top of the file, found {type(content).__name__}", path)

@@ -50,7 +50,7 @@ def require_deploy(what: str) -> tuple[ModuleType, ModuleType]:
     return onnx, onnxruntime
 
 
-class TestTimeForward(nn.Module):
+class TrackingForward(nn.Module):
     """OSTrack's forward as the tracker calls it at test time: the centre-token template mask built in, the CE
     keep rate fixed (None: the configured ratios), and only the three maps out (the graph `export_onnx` traces)."""
 
@@ -108,7 +108,7 @@ def _session_maps(session: Any, template: Tensor, search: Tensor) -> list[np.nda
     return session.run(list(OUTPUT_NAMES), feeds)
 
 
-def max_abs_difference(session: Any, forward: TestTimeForward, template: Tensor, search: Tensor) -> dict[str, float]:
+def max_abs_difference(session: Any, forward: TrackingForward, template: Tensor, search: Tensor) -> dict[str, float]:
     """Max abs difference between onnxruntime's and torch's maps, per output, on one input pair."""
     with torch.inference_mode():
         expected = forward(template, search)
@@ -121,7 +121,7 @@ def serialise_onnx(model: OSTrack, opset: int = DEFAULT_OPSET, keep_rate: float 
     onnx, _ = require_deploy("ONNX export")
     if keep_rate is not None and not 0.0 < keep_rate <= 1.0:
         raise DeployError(f"keep rate {keep_rate} must lie in (0, 1]")
-    forward = TestTimeForward(model.cpu(), keep_rate).eval()
+    forward = TrackingForward(model.cpu(), keep_rate).eval()
     buffer = io.BytesIO()
     with warnings.catch_warnings(), torch.inference_mode(False), torch.no_grad():
         # The exporter warns about tracing Python ints (the static CE shapes, which is what we want) and that
@@ -147,7 +147,7 @@ def export_onnx(model: OSTrack, path: str | Path, *, opset: int = DEFAULT_OPSET,
     path = Path(path)
     data = serialise_onnx(model, opset, keep_rate)
     session = onnx_session(data)
-    differences = max_abs_difference(session, TestTimeForward(model, keep_rate), *check_inputs(model.cfg, seed))
+    differences = max_abs_difference(session, TrackingForward(model, keep_rate), *check_inputs(model.cfg, seed))
     worst = max(differences, key=differences.__getitem__)
     if not differences[worst] <= tolerance:  # `not <=` so that a NaN fails too
         raise CheckFailed(f"onnxruntime's {worst} differs from torch's by {differences[worst]:.3g} "
@@ -208,5 +208,5 @@ class OnnxForward:
         return {name: torch.from_numpy(m).to(self.device) for name, m in zip(OUTPUT_NAMES, maps, strict=True)}
 
 
-__all__ = ["DEFAULT_OPSET", "ExportReport", "OnnxForward", "PARITY_TOLERANCE", "TestTimeForward", "export_onnx",
+__all__ = ["DEFAULT_OPSET", "ExportReport", "OnnxForward", "PARITY_TOLERANCE", "TrackingForward", "export_onnx",
            "onnx_session", "require_deploy"]

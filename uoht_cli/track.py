@@ -1,0 +1,175 @@
+"""`uoht track`: follow one target through a video file, an image folder or a camera, one box per frame."""
+
+import enum
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Annotated, TextIO
+
+import typer
+
+from uoht_cli.output import EXIT_INTERRUPTED, exit_codes, out_file, output
+from uoht_data.errors import DeployError
+from uoht_data.mbpp import MBPPConfig
+
+RESULT_PRECISION = 4  # = uoht_data.evaluation.track.RESULT_PRECISION (not imported: it would import torch)
+_PROGRESS_EVERY = 10  # frames between updates of the frames/s shown in the progress bar
+
+
+class Backend(enum.StrEnum):
+    torch = "torch"
+    onnx = "onnx"
+
+
+def parse_init(text: str) -> tuple[float, float, float, float]:
+    """`x,y,w,h` -> four floats; DeployError naming --init otherwise (the frame check comes with the first frame)."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise DeployError(f"--init {text!r} must be four comma-separated numbers x,y,w,h")
+    return values  # type: ignore[return-value]
+
+
+def result_line(box: tuple[float, ...], score: float | None, with_score: bool) -> str:
+    """One line of a benchmark result file (x,y,w,h), with the score as a fifth column if asked (1 for the init
+    box, which is given, not tracked)."""
+    values = list(box) + ([1.0 if score is None else score] if with_score else [])
+    return ",".join(f"{v:.{RESULT_PRECISION}f}" for v in values) + "\n"
+
+
+@contextmanager
+def _stop_on_interrupt() -> Iterator[Callable[[], bool]]:
+    """While inside: Ctrl-C (SIGINT) only sets a flag, read between frames, so the run stops after a whole frame
+    with every box so far written; the previous handler is back afterwards."""
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    try:
+        yield stop.is_set
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _check_window() -> None:
+    import cv2
+
+    try:
+        cv2.namedWindow("uoht track", cv2.WINDOW_NORMAL)
+    except cv2.error as exc:
+        raise DeployError("--show needs OpenCV with GUI support (pip install opencv-python, not the -headless "
+                          "build)") from exc
+
+
+def track_command(
+    source: Annotated[str, typer.Argument(help="A video file, a folder of numbered images (1.jpg, 0002.jpg ...), or "
+                                               "a camera index (0).")],
+    checkpoint: Annotated[Path, typer.Option(help="A uoht checkpoint (written by training / save_checkpoint).")],
+    init: Annotated[str, typer.Option(help="The target's box in the first frame: x,y,w,h in pixels.")],
+    mbpp: Annotated[bool, typer.Option(help="Motion-based post-processing (UOSTrack) on the score map's "
+                                            "candidates.")] = False,
+    candidates: Annotated[int, typer.Option(min=1, help="MBPP's candidates per frame.")] = MBPPConfig.candidates,
+    backend: Annotated[Backend, typer.Option(help="torch, or onnxruntime on the CPU (needs the [deploy] extra).")
+                       ] = Backend.torch,
+    onnx: Annotated[Path | None, typer.Option(help="With --backend onnx: the file `uoht export` wrote from this "
+                                                   "checkpoint (default: export it in memory first).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Result file (.txt): one x,y,w,h line per frame, the first "
+                                                  "the init box. Default: stdout.")] = None,
+    scores: Annotated[bool, typer.Option(help="Add the score as a fifth column.")] = False,
+    render: Annotated[Path | None, typer.Option(help="An MP4 with the box, its score and MBPP's overrides.")
+                      ] = None,
+    show: Annotated[bool, typer.Option(help="Show the frames in a window while tracking (q stops).")] = False,
+    device: Annotated[str, typer.Option(help="torch device for --backend torch.")] = "cpu",
+) -> None:
+    """Track the target boxed by --init in the first frame of SOURCE through every later frame.
+
+    Writes one box per frame in the benchmark result format. A camera or video that stops ends the run cleanly;
+    Ctrl-C ends it too (exit 130) with the boxes so far written. A bad --init or an unreadable source is one error
+    line (exit 2).
+    """
+    console = output()
+    # FFmpeg prints its own complaint about an unreadable video (e.g. "moov atom not found") unless told to be
+    # quiet; our error line says the same, once. OpenCV reads this when it first loads FFmpeg.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    with exit_codes(console):
+        from uoht_data.tracker.frames import VideoSink, draw_result, open_source
+        from uoht_data.tracker.stream import StreamTracker
+
+        box = parse_init(init)
+        if backend is Backend.onnx:
+            from uoht_data.tracker.export import require_deploy
+
+            require_deploy("--backend onnx")
+        if show:
+            _check_window()
+        for path, suffix, what in ((out, ".txt", "the boxes (--out)"), (render, ".mp4", "the video (--render)")):
+            if path is not None:
+                out_file(path, (suffix,), what)
+        frames = open_source(source)
+        settings = MBPPConfig(candidates=candidates) if mbpp else False
+        tracker = StreamTracker.from_checkpoint(checkpoint, device=device, mbpp=settings, backend=backend.value,
+                                                onnx=onnx)
+        stream = frames.frames()
+        first = next(stream, None)
+        if first is None:
+            raise DeployError("source gives no frames", source)
+        tracker.initialize(first, box)
+        sink: TextIO = sys.stdout if out is None else out.open("w", encoding="utf-8")
+        video = None if render is None else VideoSink(render, frames.fps)
+        count, interrupted, start = 1, False, time.perf_counter()
+        try:
+            sink.write(result_line(box, None, scores))
+            if video is not None:
+                video.write(draw_result(first, box, None, False))
+            with console.progress(total_column=frames.count is not None, transient=True) as progress:
+                task = progress.add_task("tracking", total=frames.count, completed=1)
+                with _stop_on_interrupt() as interrupted_now:
+                    for frame in stream:
+                        if interrupted_now():
+                            interrupted = True
+                            break
+                        result = tracker.track(frame)
+                        sink.write(result_line(result.box, result.score, scores))
+                        sink.flush()  # every box is on disk as soon as it is known (Ctrl-C, a crash)
+                        count += 1
+                        drawn = None if video is None and not show else draw_result(
+                            frame, result.box, result.score, result.mbpp_override)
+                        if video is not None:
+                            video.write(drawn)
+                        if show and _shown_and_stopped(drawn):
+                            break
+                        if count % _PROGRESS_EVERY == 0:
+                            progress.update(task, description=f"{(count - 1) / (time.perf_counter() - start):.1f} "
+                                                              "frames/s")
+                        progress.advance(task)
+                    interrupted = interrupted or interrupted_now()
+        finally:
+            if out is not None:
+                sink.close()
+            if video is not None:
+                video.close()
+            frames.close()
+    seconds = time.perf_counter() - start
+    rate = f"{(count - 1) / seconds:.1f} frames/s" if count > 1 and seconds > 0 else "no frames tracked"
+    summary = f"{'interrupted after' if interrupted else 'tracked'} {count} frames of {frames.name} ({rate}, " \
+              f"{backend.value}{', MBPP' if mbpp else ''})"
+    (console.info if out is None else console.result)(summary)
+    for path, what in ((out, f"{count} boxes"), (render, f"{count} frames")):
+        if path is not None:
+            console.wrote(path, what)
+    if interrupted:
+        raise typer.Exit(EXIT_INTERRUPTED)
+
+
+def _shown_and_stopped(frame: object) -> bool:
+    """Show a frame in the window; True when the user pressed q or Esc."""
+    import cv2
+
+    cv2.imshow("uoht track", frame)
+    return cv2.waitKey(1) & 0xFF in (ord("q"), 27)

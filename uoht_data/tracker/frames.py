@@ -1,0 +1,132 @@
+"""Where a stream's frames come from (a video file, an image folder, a camera) and the video the results go to.
+
+A source is opened once (`open_source`) and read as an iterator of BGR uint8 frames. An image folder is read in
+the benchmarks' order: file names are integers (`1.jpg`, `0001.jpg` ...), sorted as numbers. A camera or video
+that stops delivering frames ends the iteration; only a source that gives no first frame at all is an error.
+"""
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from uoht_data.errors import DeployError
+from uoht_data.images import read_image
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
+DEFAULT_FPS = 30.0  # frame rate of a rendered video when the source does not report one (folders, some cameras)
+_BOX_BGR = (80, 220, 80)  # the tracker's own box: green
+_OVERRIDE_BGR = (40, 120, 255)  # a box MBPP chose instead: orange, and labelled "MBPP"
+
+
+@dataclass
+class FrameSource:
+    """An opened source: `frames()` yields BGR frames; `count` is known for folders and (roughly) for videos."""
+
+    name: str
+    capture: cv2.VideoCapture | None = None
+    files: tuple[Path, ...] = ()
+    count: int | None = None
+    fps: float = DEFAULT_FPS
+
+    def frames(self) -> Iterator[np.ndarray]:
+        if self.capture is None:
+            for path in self.files:
+                image = read_image(path)
+                if image is None:
+                    raise DeployError("cannot read frame image", path)
+                yield image
+            return
+        try:
+            while True:
+                ok, frame = self.capture.read()
+                if not ok or frame is None:  # end of the video, or the camera stopped: end cleanly
+                    return
+                yield frame
+        finally:
+            self.capture.release()
+
+    def close(self) -> None:
+        if self.capture is not None:
+            self.capture.release()
+
+
+def _folder_files(folder: Path) -> tuple[Path, ...]:
+    images = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    if not images:
+        raise DeployError(f"image folder holds no {'/'.join(IMAGE_SUFFIXES)} files", folder)
+    not_numbered = [p.name for p in images if not p.stem.isdigit()]
+    if not_numbered:
+        raise DeployError(f"image file names must be frame numbers (as in the benchmarks), e.g. {not_numbered[0]!r}"
+                          f" is not", folder)
+    return tuple(sorted(images, key=lambda p: (int(p.stem), p.name)))
+
+
+def _capture(target: str | int, name: str, where: Path | None) -> FrameSource:
+    # OpenCV logs a failed open as warnings of its own on stderr; the DeployError below is the one line to show.
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        capture = cv2.VideoCapture(target)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    if not capture.isOpened():
+        what = f"cannot open camera {target}" if isinstance(target, int) else "OpenCV cannot open this video"
+        raise DeployError(what, where)
+    count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) if isinstance(target, str) else 0
+    fps = capture.get(cv2.CAP_PROP_FPS)
+    return FrameSource(name, capture, count=count if count > 0 else None, fps=fps if fps and fps > 0 else DEFAULT_FPS)
+
+
+def open_source(source: str) -> FrameSource:
+    """A video file, a folder of numbered images, or a camera index ("0"), by what `source` names.
+
+    An existing path wins over a camera index of the same spelling. DeployError (one line) when the path is
+    missing, the folder holds no numbered images, or OpenCV cannot open the video or camera.
+    """
+    path = Path(source)
+    if path.is_dir():
+        files = _folder_files(path)
+        return FrameSource(str(path), files=files, count=len(files))
+    if path.is_file():
+        return _capture(str(path), str(path), path)
+    if source.isdigit():
+        return _capture(int(source), f"camera {source}", None)
+    raise DeployError("no such video file or image folder (and not a camera index)", path)
+
+
+def draw_result(frame: np.ndarray, box: tuple[float, ...], score: float | None, override: bool) -> np.ndarray:
+    """A copy of `frame` with the box drawn, its score written above it and MBPP's override marked."""
+    out = frame.copy()
+    x, y, w, h = (round(v) for v in box)
+    colour = _OVERRIDE_BGR if override else _BOX_BGR
+    cv2.rectangle(out, (x, y), (x + w, y + h), colour, 2)
+    label = ("init" if score is None else f"{score:.2f}") + (" MBPP" if override else "")
+    cv2.putText(out, label, (max(x, 0), max(y - 5, 12)), cv2.FONT_HERSHEY_SIMPLEX, 0.45, colour, 1, cv2.LINE_AA)
+    return out
+
+
+class VideoSink:
+    """An MP4 file (OpenCV's mp4v codec) opened on the first frame written, at the source's frame rate."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path = path
+        self.fps = fps
+        self._writer: cv2.VideoWriter | None = None
+
+    def write(self, frame: np.ndarray) -> None:
+        if self._writer is None:
+            height, width = frame.shape[:2]
+            self._writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (width, height))
+            if not self._writer.isOpened():
+                raise DeployError("OpenCV cannot write an MP4 video here", self.path)
+        self._writer.write(frame)
+
+    def close(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+
+
+__all__ = ["FrameSource", "VideoSink", "draw_result", "open_source"]
