@@ -61,7 +61,8 @@ def test_reset_then_initialize_starts_over(bench: tuple[Path, Path, list[str]]) 
     with pytest.raises(DeployError, match="before initialize"):
         stream.track(frames[1])
     stream.initialize(frames[0], box)
-    assert [stream.track(f) for f in frames[1:6]] == first
+    assert [(r.box, r.score, r.mbpp_override) for r in (stream.track(f) for f in frames[1:6])] == \
+        [(r.box, r.score, r.mbpp_override) for r in first]
 
 
 @pytest.mark.parametrize(("box", "text"), [

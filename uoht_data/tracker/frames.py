@@ -5,6 +5,7 @@ the benchmarks' order: file names are integers (`1.jpg`, `0001.jpg` ...), sorted
 that stops delivering frames ends the iteration; only a source that gives no first frame at all is an error.
 """
 
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 
 from uoht_data.errors import DeployError
+from uoht_data.evaluation.benchmarks import list_frames
 from uoht_data.images import read_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
@@ -54,14 +56,12 @@ class FrameSource:
 
 
 def _folder_files(folder: Path) -> tuple[Path, ...]:
-    images = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
-    if not images:
+    """The folder's frames in the benchmarks' order (`list_frames`: integer names, one file per number), for the
+    image extension most of its files have."""
+    suffixes = Counter(p.suffix.lower() for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not suffixes:
         raise DeployError(f"image folder holds no {'/'.join(IMAGE_SUFFIXES)} files", folder)
-    not_numbered = [p.name for p in images if not p.stem.isdigit()]
-    if not_numbered:
-        raise DeployError(f"image file names must be frame numbers (as in the benchmarks), e.g. {not_numbered[0]!r}"
-                          f" is not", folder)
-    return tuple(sorted(images, key=lambda p: (int(p.stem), p.name)))
+    return tuple(list_frames(folder, suffixes.most_common(1)[0][0][1:]))
 
 
 def _capture(target: str | int, name: str, where: Path | None) -> FrameSource:

@@ -32,6 +32,7 @@ class TrackResult:
     box: tuple[float, float, float, float]
     score: float  # the un-windowed score map at the cell the windowed maximum picked, in [0, 1]
     mbpp_override: bool
+    mbpp_seconds: float = 0.0  # MBPP's own time on this frame (candidates to host, extraction, step); 0 without
 
 
 class _RecordingTracker(Tracker):
@@ -131,10 +132,10 @@ class StreamTracker:
             raise DeployError("StreamTracker.track called before initialize (or after reset)")
         candidates = 0 if self.mbpp is None else self.mbpp.candidates
         with torch.inference_mode():
-            box, _ = track_frame(self._tracker, _rgb(frame_bgr), self._post, candidates)
+            box, mbpp_seconds = track_frame(self._tracker, _rgb(frame_bgr), self._post, candidates)
         raw = self._tracker.last_raw
         override = self._post is not None and list(box) != self._tracker.last_box
-        return TrackResult(tuple(float(v) for v in box), _score_at_peak(raw), override)
+        return TrackResult(tuple(float(v) for v in box), _score_at_peak(raw), override, mbpp_seconds)
 
     def reset(self) -> None:
         """Forget the target: the next call must be `initialize`."""
