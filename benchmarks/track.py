@@ -6,7 +6,8 @@ script pins itself to one core and sets torch and onnxruntime to one thread). Fo
 then tracks the same synthetic underwater sequence three ways in this one process, each the whole per-frame step
 (BGR->RGB, crop, forward, window, decode, map back, and MBPP's candidates + Kalman step in the third). Weights do not
 change the cost; an untrained tracker trips MBPP's motion gate often, which is MBPP's costly path.
-Figures: ms/frame and frames/s (best of --repeats), onnxruntime / torch, MBPP's share of the frame time.
+Figures: CPU ms/frame and frames/s (the run of --repeats with the least CPU time; wall time beside it),
+onnxruntime / torch, MBPP's share of the frame time.
 Goals: onnxruntime >= 1.5x torch eager for base; MBPP <= 2 % of the frame time.
 """
 
@@ -47,22 +48,25 @@ def frames(count: int) -> tuple[list[np.ndarray], tuple[float, float, float, flo
 
 
 def seconds_per_frame(tracker: StreamTracker, images: list[np.ndarray], box: tuple[float, ...], repeats: int
-                      ) -> tuple[float, float]:
-    """Best mean seconds per tracked frame over `repeats` runs, and MBPP's mean seconds per frame in that run."""
-    best, best_mbpp = float("inf"), 0.0
+                      ) -> tuple[float, float, float]:
+    """Per tracked frame, from the run with the least CPU time of `repeats`: CPU seconds, wall seconds and MBPP's
+    own (wall) seconds.
+
+    CPU time is the process's (one thread): on a shared machine wall time also counts the other processes' turns.
+    """
+    best = (float("inf"), 0.0, 0.0)
     for _ in range(repeats):
         tracker.initialize(images[0], box)
         for image in images[1 : 1 + WARMUP]:
             tracker.track(image)
         timed = images[1 + WARMUP :]
         mbpp = 0.0
-        start = time.perf_counter()
+        cpu, wall = time.process_time(), time.perf_counter()
         for image in timed:
             mbpp += tracker.track(image).mbpp_seconds
-        seconds = (time.perf_counter() - start) / len(timed)
-        if seconds < best:
-            best, best_mbpp = seconds, mbpp / len(timed)
-    return best, best_mbpp
+        run = ((time.process_time() - cpu) / len(timed), (time.perf_counter() - wall) / len(timed), mbpp / len(timed))
+        best = min(best, run)
+    return best
 
 
 def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repeats: int, folder: Path) -> None:
@@ -80,12 +84,12 @@ def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repe
                                                             threads=1),
     }
     timing = {name: seconds_per_frame(tracker, images, box, repeats) for name, tracker in runs.items()}
-    for name, (seconds, _) in timing.items():
-        print(f"  {name:<20} {1000 * seconds:9.1f} ms/frame {1 / seconds:7.2f} frames/s")
-    eager, ort, (with_mbpp, mbpp) = timing["torch eager"][0], timing["onnxruntime"][0], timing["onnxruntime + MBPP"]
-    print(f"  onnxruntime / torch eager: {eager / ort:.2f}x (goal >= 1.5x for base); MBPP {1000 * mbpp:.3f} ms/frame "
-          f"= {100 * mbpp / with_mbpp:.3f} % of the frame time (goal <= 2 %; the two runs differ by "
-          f"{100 * (with_mbpp - ort) / ort:+.1f} %)")
+    for name, (cpu, wall, _) in timing.items():
+        print(f"  {name:<20} {1000 * cpu:9.1f} ms/frame CPU {1 / cpu:7.2f} frames/s   (wall {1000 * wall:.1f} ms)")
+    eager, ort, (with_mbpp, _, mbpp) = timing["torch eager"][0], timing["onnxruntime"][0], timing["onnxruntime + MBPP"]
+    print(f"  onnxruntime / torch eager: {eager / ort:.2f}x (goal >= 1.5x for base); MBPP's own timer "
+          f"{1000 * mbpp:.3f} ms/frame = {100 * mbpp / with_mbpp:.2f} % of the frame (goal <= 2 %); CPU time with / "
+          f"without MBPP {100 * (with_mbpp - ort) / ort:+.1f} %")
 
 
 def main() -> None:

@@ -92,24 +92,36 @@ class StreamTracker:
         `uoht export` from this checkpoint) with onnxruntime on CPU (`threads` intra-op threads), or, when `onnx`
         is None, the checkpoint exported in memory (and checked against torch) first.
         """
-        settings = MBPPConfig() if mbpp is True else (mbpp or None)
         if backend == "torch":
             model = tracker_from_checkpoint(path)
             if threads is not None:
                 torch.set_num_threads(threads)
-            return cls(_RecordingTracker(model, tracking_params(model), device=device), settings)
+            return cls(_RecordingTracker(model, tracking_params(model), device=device), _mbpp_settings(mbpp))
         if backend != "onnx":
             raise DeployError(f"unknown backend {backend!r}; known: torch, onnx")
         from uoht_data.tracker.export import OnnxForward, onnx_session, serialise_onnx
 
         if onnx is None:
             forward = OnnxForward(onnx_session(serialise_onnx(tracker_from_checkpoint(path)), threads))
-        else:
-            forward = OnnxForward.from_file(onnx, threads)
-            expected = config_from_checkpoint(read_checkpoint(path), path)
-            if forward.cfg != expected:
-                raise DeployError(f"ONNX file was exported from another tracker than checkpoint {path}", onnx)
-        return cls(_RecordingTracker(forward, tracking_params(forward), device="cpu"), settings)
+            return cls.from_forward(forward, mbpp)
+        tracker = cls.from_onnx(onnx, mbpp, threads)
+        if tracker._tracker.model.cfg != config_from_checkpoint(read_checkpoint(path), path):
+            raise DeployError(f"ONNX file was exported from another tracker than checkpoint {path}", onnx)
+        return tracker
+
+    @classmethod
+    def from_onnx(cls, path: str | Path, mbpp: bool | MBPPConfig = True, threads: int | None = None,
+                  providers: Sequence[object] | None = None) -> "StreamTracker":
+        """A stream tracker on a file `uoht export` wrote (its metadata holds the tracker config), run by
+        onnxruntime with `providers` (default CPU; e.g. TensorRT / CUDA execution providers on a GPU)."""
+        from uoht_data.tracker.export import OnnxForward
+
+        return cls.from_forward(OnnxForward.from_file(path, threads, providers), mbpp)
+
+    @classmethod
+    def from_forward(cls, forward: object, mbpp: bool | MBPPConfig = True) -> "StreamTracker":
+        """A stream tracker on an `export.OnnxForward` (or anything with its interface)."""
+        return cls(_RecordingTracker(forward, tracking_params(forward), device="cpu"), _mbpp_settings(mbpp))
 
     @property
     def state(self) -> list[float]:
@@ -141,6 +153,12 @@ class StreamTracker:
         """Forget the target: the next call must be `initialize`."""
         self._started = False
         self._post = None
+
+
+def _mbpp_settings(mbpp: bool | MBPPConfig) -> MBPPConfig | None:
+    if isinstance(mbpp, MBPPConfig):
+        return mbpp
+    return MBPPConfig() if mbpp else None
 
 
 def _rgb(frame_bgr: np.ndarray) -> np.ndarray:
