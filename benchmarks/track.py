@@ -21,12 +21,16 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from uoht_data.evaluation.synthetic import draw_fish, underwater_background  # noqa: E402
+from uoht_data.evaluation.track import mbpp_box, tracking_params  # noqa: E402
+from uoht_data.mbpp import MBPPConfig, MotionPostProcessor  # noqa: E402
 from uoht_data.tracker.checkpoint import save_checkpoint  # noqa: E402
-from uoht_data.tracker.export import export_onnx  # noqa: E402
+from uoht_data.tracker.export import OnnxForward, export_onnx  # noqa: E402
+from uoht_data.tracker.inference import Tracker  # noqa: E402
 from uoht_data.tracker.model import create_tracker  # noqa: E402
 from uoht_data.tracker.stream import StreamTracker  # noqa: E402
 
@@ -69,6 +73,23 @@ def seconds_per_frame(tracker: StreamTracker, images: list[np.ndarray], box: tup
     return best
 
 
+def mbpp_cpu_seconds(onnx: Path, images: list[np.ndarray], box: tuple[float, ...], replays: int = 20) -> float:
+    """MBPP's CPU seconds per frame (`mbpp_box`: maps to host, candidates, Kalman gate and choice) replayed on the
+    maps the exported tracker gives on these frames: MBPP alone is too short to time reliably as a difference of
+    two whole-frame runs on a shared machine."""
+    forward = OnnxForward.from_file(onnx, threads=1)
+    tracker = Tracker(forward, tracking_params(forward))
+    tracker.initialize(cv2.cvtColor(images[0], cv2.COLOR_BGR2RGB), box)
+    steps = [tracker.track(cv2.cvtColor(image, cv2.COLOR_BGR2RGB)) for image in images[1:]]
+    post = MotionPostProcessor(MBPPConfig.iou_gate, MBPPConfig.nms_iou)
+    start = time.process_time()
+    for _ in range(replays):
+        post.initialize(box)
+        for dbpp, raw in steps:
+            mbpp_box(post, dbpp, raw, MBPPConfig.candidates, SIZE, forward.cfg.search_size)
+    return (time.process_time() - start) / (replays * len(steps))
+
+
 def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repeats: int, folder: Path) -> None:
     torch.manual_seed(0)
     model = create_tracker(size)
@@ -86,10 +107,13 @@ def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repe
     timing = {name: seconds_per_frame(tracker, images, box, repeats) for name, tracker in runs.items()}
     for name, (cpu, wall, _) in timing.items():
         print(f"  {name:<20} {1000 * cpu:9.1f} ms/frame CPU {1 / cpu:7.2f} frames/s   (wall {1000 * wall:.1f} ms)")
-    eager, ort, (with_mbpp, _, mbpp) = timing["torch eager"][0], timing["onnxruntime"][0], timing["onnxruntime + MBPP"]
-    print(f"  onnxruntime / torch eager: {eager / ort:.2f}x (goal >= 1.5x for base); MBPP's own timer "
-          f"{1000 * mbpp:.3f} ms/frame = {100 * mbpp / with_mbpp:.2f} % of the frame (goal <= 2 %); CPU time with / "
-          f"without MBPP {100 * (with_mbpp - ort) / ort:+.1f} %")
+    eager, ort, (with_mbpp, wall, mbpp_wall) = (timing["torch eager"][0], timing["onnxruntime"][0],
+                                                timing["onnxruntime + MBPP"])
+    mbpp = mbpp_cpu_seconds(report.path, images, box)
+    print(f"  onnxruntime / torch eager: {eager / ort:.2f}x (goal >= 1.5x for base)")
+    print(f"  MBPP: {1000 * mbpp:.3f} ms/frame CPU = {100 * mbpp / with_mbpp:.2f} % of the frame (goal <= 2 %); "
+          f"in-loop wall timer {100 * mbpp_wall / wall:.2f} %; whole-frame CPU with / without MBPP "
+          f"{100 * (with_mbpp - ort) / ort:+.1f} %")
 
 
 def main() -> None:

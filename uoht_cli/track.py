@@ -8,14 +8,21 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, TextIO
+from typing import TYPE_CHECKING, Annotated, TextIO
 
+import numpy as np
 import typer
+from rich.progress import Progress
 
 from uoht_cli.output import EXIT_INTERRUPTED, exit_codes, out_file, output
 from uoht_data.errors import DeployError
 from uoht_data.mbpp import MBPPConfig
+
+if TYPE_CHECKING:
+    from uoht_data.tracker.frames import VideoSink
+    from uoht_data.tracker.stream import StreamTracker
 
 RESULT_PRECISION = 4  # = uoht_data.evaluation.track.RESULT_PRECISION (not imported: it would import torch)
 _PROGRESS_EVERY = 10  # frames between updates of the frames/s shown in the progress bar
@@ -98,7 +105,7 @@ def track_command(
     # quiet; our error line says the same, once. OpenCV reads this when it first loads FFmpeg.
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     with exit_codes(console):
-        from uoht_data.tracker.frames import VideoSink, draw_result, open_source
+        from uoht_data.tracker.frames import VideoSink, open_source
         from uoht_data.tracker.stream import StreamTracker
 
         box = parse_init(init)
@@ -122,33 +129,11 @@ def track_command(
         tracker.initialize(first, box)
         sink: TextIO = sys.stdout if out is None else out.open("w", encoding="utf-8")
         video = None if render is None else VideoSink(render, frames.fps)
-        count, interrupted, start = 1, False, time.perf_counter()
+        start = time.perf_counter()
         try:
-            sink.write(result_line(box, None, scores))
-            if video is not None:
-                video.write(draw_result(first, box, None, False))
-            with console.progress(total_column=frames.count is not None, transient=True) as progress:
-                task = progress.add_task("tracking", total=frames.count, completed=1)
-                with _stop_on_interrupt() as interrupted_now:
-                    for frame in stream:
-                        if interrupted_now():
-                            interrupted = True
-                            break
-                        result = tracker.track(frame)
-                        sink.write(result_line(result.box, result.score, scores))
-                        sink.flush()  # every box is on disk as soon as it is known (Ctrl-C, a crash)
-                        count += 1
-                        drawn = None if video is None and not show else draw_result(
-                            frame, result.box, result.score, result.mbpp_override)
-                        if video is not None:
-                            video.write(drawn)
-                        if show and _shown_and_stopped(drawn):
-                            break
-                        if count % _PROGRESS_EVERY == 0:
-                            progress.update(task, description=f"{(count - 1) / (time.perf_counter() - start):.1f} "
-                                                              "frames/s")
-                        progress.advance(task)
-                    interrupted = interrupted or interrupted_now()
+            count, interrupted = _track_frames(tracker, first, box, stream, _Outputs(sink, video, show, scores),
+                                               console.progress(total_column=frames.count is not None,
+                                                                transient=True), frames.count)
         finally:
             if out is not None:
                 sink.close()
@@ -165,6 +150,47 @@ def track_command(
             console.wrote(path, what)
     if interrupted:
         raise typer.Exit(EXIT_INTERRUPTED)
+
+
+@dataclass(frozen=True)
+class _Outputs:
+    """Where each frame's result goes: the box lines, the rendered video, the window."""
+
+    boxes: TextIO
+    video: "VideoSink | None"
+    show: bool
+    scores: bool
+
+
+def _track_frames(tracker: "StreamTracker", first: np.ndarray, box: tuple[float, ...], stream: Iterator[np.ndarray],
+                  outputs: _Outputs, progress: Progress, total: int | None) -> tuple[int, bool]:
+    """Write the init box, then track and write every later frame; returns the frames written (init included) and
+    whether Ctrl-C stopped the run. Each box line is flushed as soon as it is known."""
+    from uoht_data.tracker.frames import draw_result
+
+    outputs.boxes.write(result_line(box, None, outputs.scores))
+    if outputs.video is not None:
+        outputs.video.write(draw_result(first, box, None, False))
+    count, start = 1, time.perf_counter()
+    with progress, _stop_on_interrupt() as interrupted:
+        task = progress.add_task("tracking", total=total, completed=1)
+        for frame in stream:
+            if interrupted():
+                break
+            result = tracker.track(frame)
+            outputs.boxes.write(result_line(result.box, result.score, outputs.scores))
+            outputs.boxes.flush()
+            count += 1
+            if outputs.video is not None or outputs.show:
+                drawn = draw_result(frame, result.box, result.score, result.mbpp_override)
+                if outputs.video is not None:
+                    outputs.video.write(drawn)
+                if outputs.show and _shown_and_stopped(drawn):
+                    break
+            if count % _PROGRESS_EVERY == 0:
+                progress.update(task, description=f"{(count - 1) / (time.perf_counter() - start):.1f} frames/s")
+            progress.advance(task)
+        return count, interrupted()
 
 
 def _shown_and_stopped(frame: object) -> bool:
