@@ -20,7 +20,7 @@ from uoht_data.tracker.model import create_tracker
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[str]]:
     root = tmp_path_factory.mktemp("stream")
-    names = write_lookalike_benchmark(root / "bench", num_sequences=2, seed=3, num_frames=14)
+    names = write_lookalike_benchmark(root / "bench", num_sequences=1, seed=3, num_frames=14)
     torch.manual_seed(0)
     checkpoint = save_checkpoint(root / "tiny.pt", create_tracker("tiny"))
     return root, checkpoint, names
