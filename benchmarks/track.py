@@ -112,8 +112,8 @@ def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repe
     mbpp = mbpp_cpu_seconds(report.path, images, box)
     print(f"  onnxruntime / torch eager: {eager / ort:.2f}x (goal >= 1.5x for base)")
     print(f"  MBPP: {1000 * mbpp:.3f} ms/frame CPU = {100 * mbpp / with_mbpp:.2f} % of the frame (goal <= 2 %); "
-          f"in-loop wall timer {100 * mbpp_wall / wall:.2f} %; whole-frame CPU with / without MBPP "
-          f"{100 * (with_mbpp - ort) / ort:+.1f} %")
+          f"in-loop wall timer {100 * mbpp_wall / wall:.2f} % (counts other processes' turns); "
+          f"whole-frame CPU with / without MBPP {100 * (with_mbpp - ort) / ort:+.1f} %")
 
 
 def main() -> None:

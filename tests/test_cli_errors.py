@@ -117,6 +117,8 @@ CASES = [
                                            "--init", "1,1,5,5"], 2, ["no[/b]video.mp4"]),
     ("track unreadable video", lambda w, t: ["track", _write(t / "v[x].mp4", "not a video"), "--checkpoint",
                                              str(w.checkpoint), "--init", "1,1,5,5"], 2, ["v[x].mp4", "cannot open"]),
+    ("track absent camera", lambda w, t: ["track", "97", "--checkpoint", str(w.checkpoint), "--init", "1,1,5,5"], 2,
+     ["cannot open camera 97"]),
     ("track --out .csv", lambda w, t: _track(w, "1,1,5,5") + ["--out", str(t / "b[x].csv")], 2, ["b[x].csv", ".txt"]),
     ("export text checkpoint", lambda w, t: ["export", str(_bad_files(t)["text"]), "--onnx", str(t / "m.onnx")], 2,
      ["text[x].pt"]),
