@@ -2,7 +2,7 @@
 
 Run: `python benchmarks/ce_accuracy.py CHECKPOINT [--root BENCH]` (needs the [deploy] extra), e.g. with the tiny
 tracker `uoht demo` trains (`runs/demo/run/last.pt`) on the demo's look-alike benchmark (`runs/demo/benchmark`);
-without --root it writes the demo's benchmark (6 sequences of 80 frames, seed 0) to a temporary folder.
+without --root it writes a look-alike benchmark (6 sequences of 80 frames, seed 0) to a temporary folder.
 Each sequence is tracked from its first ground-truth box by `StreamTracker(backend="onnx")` on the graph exported at
 the checkpoint's CE keep ratios (what `uoht eval` runs) and on the graph with CE off (keep rate 1.0, as OSTrack's
 released model also tracks), with and without MBPP, and scored (OPE AUC, precision at 20 px).
