@@ -30,6 +30,7 @@ from uoht_data.tracker.export import (  # noqa: E402
     export_onnx,
     max_abs_difference,
     onnx_session,
+    serialise_onnx,
 )
 
 
@@ -104,13 +105,26 @@ def test_an_onnx_file_from_another_tracker_is_refused(checkpoint: Path, tmp_path
         StreamTracker.from_checkpoint(checkpoint, backend="onnx", onnx=onnx_file)
 
 
-def test_uoht_export_writes_a_checked_file(checkpoint: Path, tmp_path: Path) -> None:
+def test_uoht_export_writes_a_checked_file_with_the_checkpoints_convention(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    checkpoint = save_checkpoint(tmp_path / "o.pt", create_tracker("tiny"), crop_convention="ostrack")
     target = tmp_path / "deep" / "m.onnx"
     result = CliRunner().invoke(app, ["export", str(checkpoint), "--onnx", str(target), "--keep-rate", "1.0"],
                                 env={"COLUMNS": "40"})
     assert result.exit_code == 0, result.output
     assert "max abs: score_map" in result.stdout and f"wrote {target}" in result.stdout.replace("\n", "")
-    assert OnnxForward(onnx_session(target)).keep_rate == 1.0
+    forward = OnnxForward(onnx_session(target))
+    assert (forward.keep_rate, forward.crop_convention) == (1.0, "ostrack")
+    # The file alone tracks as the checkpoint does: same convention, CE off in both.
+    frame = np.full((96, 128, 3), 80, np.uint8)
+    cv2.rectangle(frame, (50, 40), (70, 52), (40, 140, 235), -1)
+    stream = StreamTracker.from_onnx(target, mbpp=False)
+    stream.initialize(frame, (50.3, 40.2, 20.5, 12.4))
+    model = tracker_from_checkpoint(checkpoint)
+    reference = StreamTracker.from_forward(OnnxForward(onnx_session(serialise_onnx(model, keep_rate=1.0,
+                                                                                  crop_convention="ostrack"))), False)
+    reference.initialize(frame, (50.3, 40.2, 20.5, 12.4))
+    assert stream.track(frame).box == reference.track(frame).box
 
 
 @pytest.mark.parametrize("args", [["export", "{ckpt}", "--onnx", "{tmp}/m.onnx"],

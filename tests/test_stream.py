@@ -13,7 +13,7 @@ from uoht_data.evaluation.synthetic import write_lookalike_benchmark
 from uoht_data.evaluation.track import evaluate_benchmark
 from uoht_data.mbpp import MBPPConfig
 from uoht_data.tracker import StreamTracker, TrackResult
-from uoht_data.tracker.checkpoint import save_checkpoint, tracker_from_checkpoint
+from uoht_data.tracker.checkpoint import load_tracker, save_checkpoint
 from uoht_data.tracker.model import create_tracker
 
 
@@ -30,17 +30,23 @@ def _frames(root: Path, name: str) -> list[np.ndarray]:
     return [cv2.imread(str(p)) for p in sorted((root / "bench" / name / "imgs").iterdir(), key=lambda p: int(p.stem))]
 
 
-@pytest.mark.parametrize("mbpp", [False, True], ids=["dbpp", "mbpp"])
-def test_stream_gives_the_boxes_uoht_eval_gives(bench: tuple[Path, Path, list[str]], mbpp: bool) -> None:
-    root, checkpoint, names = bench
+@pytest.mark.parametrize(("mbpp", "convention"), [(False, "exact"), (True, "exact"), (True, "ostrack")],
+                         ids=["dbpp-exact", "mbpp-exact", "mbpp-ostrack"])
+def test_stream_gives_the_boxes_uoht_eval_gives(bench: tuple[Path, Path, list[str]], mbpp: bool,
+                                                convention: str) -> None:
+    root, _, names = bench
+    torch.manual_seed(0)
+    checkpoint = save_checkpoint(root / f"tiny-{convention}.pt", create_tracker("tiny"), crop_convention=convention)
+    model, trained = load_tracker(checkpoint)
+    assert trained.name == convention
     settings = MBPPConfig() if mbpp else None
-    report = evaluate_benchmark(tracker_from_checkpoint(checkpoint), load_benchmark(str(root / "bench" /
-                                "benchmark.json")), root / "bench", root / f"res-{mbpp}", mbpp=settings,
-                                device="cpu")
+    report = evaluate_benchmark(model, load_benchmark(str(root / "bench" / "benchmark.json")), root / "bench",
+                                root / f"res-{mbpp}-{convention}", mbpp=settings, device="cpu",
+                                crop_convention=convention)
     overrides = 0
     for run in report.runs:
         frames = _frames(root, run.name)
-        stream = StreamTracker.from_checkpoint(checkpoint, mbpp=mbpp)
+        stream = StreamTracker.from_checkpoint(checkpoint, mbpp=mbpp)  # the convention comes with the checkpoint
         stream.initialize(frames[0], run.boxes[0])
         results = [stream.track(frame) for frame in frames[1:]]
         assert all(isinstance(r, TrackResult) and 0.0 <= r.score <= 1.0 for r in results)
@@ -48,6 +54,18 @@ def test_stream_gives_the_boxes_uoht_eval_gives(bench: tuple[Path, Path, list[st
         overrides += sum(r.mbpp_override for r in results)
     # Without MBPP nothing can override; with it the untrained tracker's jumps trip the motion gate.
     assert (overrides > 0) == mbpp
+
+
+def test_the_two_conventions_track_differently(bench: tuple[Path, Path, list[str]]) -> None:
+    """The convention really reaches the crops: the same weights give other boxes under the other convention."""
+    root, checkpoint, names = bench
+    frames = _frames(root, names[0])
+    runs = []
+    for convention in ("exact", "ostrack"):
+        stream = StreamTracker.from_checkpoint(checkpoint, mbpp=False, crop_convention=convention)
+        stream.initialize(frames[0], (40.3, 50.6, 28.2, 18.4))
+        runs.append(np.array([stream.track(f).box for f in frames[1:4]]))
+    assert np.abs(runs[0] - runs[1]).max() > 1e-3
 
 
 def test_reset_then_initialize_starts_over(bench: tuple[Path, Path, list[str]]) -> None:

@@ -25,13 +25,14 @@ def export_command(
     """
     console = output()
     with exit_codes(console):
-        from uoht_data.tracker.checkpoint import tracker_from_checkpoint
+        from uoht_data.tracker.checkpoint import load_tracker
         from uoht_data.tracker.export import PARITY_TOLERANCE, export_onnx, require_deploy
 
         require_deploy("uoht export")
         out_file(onnx, (".onnx",), "the ONNX file (--onnx)")
-        report = export_onnx(tracker_from_checkpoint(checkpoint), onnx, opset=opset, keep_rate=keep_rate)
+        model, trained = load_tracker(checkpoint)
+        report = export_onnx(model, onnx, opset=opset, keep_rate=keep_rate, crop_convention=trained.name)
     diffs = ", ".join(f"{name} {value:.2g}" for name, value in report.max_abs_difference.items())
     console.result(f"onnxruntime (CPU) vs torch, max abs: {diffs} (limit {PARITY_TOLERANCE:g})")
     rate = "the checkpoint's CE ratios" if keep_rate is None else f"CE keep rate {keep_rate:g}"
-    console.wrote(onnx, f"{report.bytes / 1e6:.1f} MB, opset {opset}, {rate}")
+    console.wrote(onnx, f"{report.bytes / 1e6:.1f} MB, opset {opset}, {rate}, crops cut as '{trained.name}'")

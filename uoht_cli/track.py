@@ -19,6 +19,7 @@ from rich.progress import Progress
 from uoht_cli.output import EXIT_INTERRUPTED, exit_codes, out_file, output
 from uoht_data.errors import DeployError
 from uoht_data.mbpp import MBPPConfig
+from uoht_data.pairs.convention import CROP_CONVENTIONS
 
 if TYPE_CHECKING:
     from uoht_data.tracker.frames import VideoSink
@@ -93,6 +94,9 @@ def track_command(
                       ] = None,
     show: Annotated[bool, typer.Option(help="Show the frames in a window while tracking (q stops).")] = False,
     device: Annotated[str, typer.Option(help="torch device for --backend torch.")] = "cpu",
+    crop_convention: Annotated[str | None, typer.Option(help="Crops cut as OSTrack does (ostrack) or centred "
+                                                             "exactly (exact); default: the one the checkpoint "
+                                                             "was trained with.")] = None,
 ) -> None:
     """Track the target boxed by --init in the first frame of SOURCE through every later frame.
 
@@ -120,8 +124,10 @@ def track_command(
                 out_file(path, (suffix,), what)
         frames = open_source(source)
         settings = MBPPConfig(candidates=candidates) if mbpp else False
+        if crop_convention is not None and crop_convention not in CROP_CONVENTIONS:
+            raise DeployError(f"--crop-convention {crop_convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}")
         tracker = StreamTracker.from_checkpoint(checkpoint, device=device, mbpp=settings, backend=backend.value,
-                                                onnx=onnx)
+                                                onnx=onnx, crop_convention=crop_convention)
         stream = frames.frames()
         first = next(stream, None)
         if first is None:

@@ -29,6 +29,7 @@ import torch
 from torch import Tensor, nn
 
 from uoht_data.errors import CheckFailed, DeployError
+from uoht_data.pairs.convention import CROP_CONVENTIONS, DEFAULT_CROP_CONVENTION, check_convention
 from uoht_data.tracker.model import OSTrack, TrackerConfig, centre_template_mask
 
 INPUT_NAMES = ("template", "search")
@@ -38,6 +39,7 @@ PARITY_TOLERANCE = 1e-4  # max abs difference of any map between onnxruntime (CP
 INSTALL_HINT = "pip install 'uoht[deploy]' (onnx and onnxruntime)"
 _CONFIG_KEY = "uoht.tracker_config"  # ONNX metadata: the TrackerConfig as JSON, so the file alone can track
 _KEEP_RATE_KEY = "uoht.ce_keep_rate"  # ONNX metadata: the exported keep rate ("checkpoint" = the config's ratios)
+_CONVENTION_KEY = "uoht.crop_convention"  # ONNX metadata: how the weights' crops are cut (`pairs.convention`)
 
 
 def require_deploy(what: str) -> tuple[ModuleType, ModuleType]:
@@ -116,9 +118,12 @@ def max_abs_difference(session: Any, forward: TrackingForward, template: Tensor,
     return {name: float(np.abs(g - e.numpy()).max()) for name, g, e in zip(OUTPUT_NAMES, got, expected, strict=True)}
 
 
-def serialise_onnx(model: OSTrack, opset: int = DEFAULT_OPSET, keep_rate: float | None = None) -> bytes:
-    """The test-time forward traced to ONNX (TorchScript exporter), with the tracker config in its metadata."""
+def serialise_onnx(model: OSTrack, opset: int = DEFAULT_OPSET, keep_rate: float | None = None,
+                   crop_convention: str = DEFAULT_CROP_CONVENTION) -> bytes:
+    """The test-time forward traced to ONNX (TorchScript exporter), with the tracker config, keep rate and the
+    crop convention the weights were trained with in its metadata (the crops are cut outside the graph)."""
     onnx, _ = require_deploy("ONNX export")
+    check_convention(crop_convention)
     if keep_rate is not None and not 0.0 < keep_rate <= 1.0:
         raise DeployError(f"keep rate {keep_rate} must lie in (0, 1]")
     forward = TrackingForward(model.cpu(), keep_rate).eval()
@@ -131,21 +136,23 @@ def serialise_onnx(model: OSTrack, opset: int = DEFAULT_OPSET, keep_rate: float 
                           input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES), do_constant_folding=True)
     proto = onnx.load_model_from_string(buffer.getvalue())
     for key, value in ((_CONFIG_KEY, json.dumps(dataclasses.asdict(model.cfg))),
-                       (_KEEP_RATE_KEY, "checkpoint" if keep_rate is None else repr(float(keep_rate)))):
+                       (_KEEP_RATE_KEY, "checkpoint" if keep_rate is None else repr(float(keep_rate))),
+                       (_CONVENTION_KEY, crop_convention)):
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     return proto.SerializeToString()
 
 
 def export_onnx(model: OSTrack, path: str | Path, *, opset: int = DEFAULT_OPSET, keep_rate: float | None = None,
-                tolerance: float = PARITY_TOLERANCE, seed: int = 0) -> ExportReport:
+                crop_convention: str = DEFAULT_CROP_CONVENTION, tolerance: float = PARITY_TOLERANCE, seed: int = 0
+                ) -> ExportReport:
     """Export `model`'s test-time forward to `path` and check it with onnxruntime on CPU before keeping it.
 
     The check runs both on `check_inputs(cfg, seed)`; if any map differs from torch's by more than `tolerance`
     (max abs), CheckFailed is raised and nothing is written (the file appears only once it passed, atomically).
     """
     path = Path(path)
-    data = serialise_onnx(model, opset, keep_rate)
+    data = serialise_onnx(model, opset, keep_rate, crop_convention)
     session = onnx_session(data)
     differences = max_abs_difference(session, TrackingForward(model, keep_rate), *check_inputs(model.cfg, seed))
     worst = max(differences, key=differences.__getitem__)
@@ -162,8 +169,9 @@ def export_onnx(model: OSTrack, path: str | Path, *, opset: int = DEFAULT_OPSET,
     return ExportReport(path, opset, keep_rate, differences, len(data))
 
 
-def onnx_metadata(session: Any, where: str | Path | None = None) -> tuple[TrackerConfig, float | None]:
-    """The tracker config and keep rate an `export_onnx` file carries; DeployError for a file without them."""
+def onnx_metadata(session: Any, where: str | Path | None = None) -> tuple[TrackerConfig, float | None, str]:
+    """The tracker config, keep rate and crop convention an `export_onnx` file carries; DeployError for a file
+    without a config or with an unknown convention."""
     meta = session.get_modelmeta().custom_metadata_map
     if _CONFIG_KEY not in meta:
         raise DeployError(f"ONNX file has no {_CONFIG_KEY} metadata: not exported by `uoht export`", where)
@@ -172,7 +180,11 @@ def onnx_metadata(session: Any, where: str | Path | None = None) -> tuple[Tracke
     except (TypeError, ValueError) as exc:
         raise DeployError(f"ONNX file's {_CONFIG_KEY} metadata is invalid: {exc}", where) from exc
     rate = meta.get(_KEEP_RATE_KEY, "checkpoint")
-    return cfg, None if rate == "checkpoint" else float(rate)
+    convention = meta.get(_CONVENTION_KEY, DEFAULT_CROP_CONVENTION)
+    if convention not in CROP_CONVENTIONS:
+        raise DeployError(f"ONNX file's {_CONVENTION_KEY} {convention!r}; allowed: {', '.join(CROP_CONVENTIONS)}",
+                          where)
+    return cfg, None if rate == "checkpoint" else float(rate), convention
 
 
 class OnnxForward:
@@ -185,7 +197,7 @@ class OnnxForward:
 
     def __init__(self, session: Any, where: str | Path | None = None) -> None:
         self.session = session
-        self.cfg, self.keep_rate = onnx_metadata(session, where)
+        self.cfg, self.keep_rate, self.crop_convention = onnx_metadata(session, where)
         self.device = torch.device("cpu")
 
     @classmethod

@@ -9,7 +9,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import cv2
 import numpy as np
@@ -18,8 +18,12 @@ import torch
 from uoht_data.errors import DeployError
 from uoht_data.evaluation.track import track_frame, tracking_params
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor
-from uoht_data.tracker.checkpoint import config_from_checkpoint, read_checkpoint, tracker_from_checkpoint
+from uoht_data.pairs.convention import check_convention
+from uoht_data.tracker.checkpoint import load_tracker
 from uoht_data.tracker.inference import Tracker
+
+if TYPE_CHECKING:
+    from uoht_data.tracker.export import OnnxForward
 
 Backend = Literal["torch", "onnx"]
 
@@ -85,43 +89,49 @@ class StreamTracker:
     @classmethod
     def from_checkpoint(cls, path: str | Path, device: str = "cpu", mbpp: bool | MBPPConfig = True,
                         backend: Backend = "torch", onnx: str | Path | None = None,
-                        threads: int | None = None) -> "StreamTracker":
-        """A stream tracker on a uoht checkpoint. `mbpp`: True (paper defaults), False, or an MBPPConfig.
+                        threads: int | None = None, crop_convention: str | None = None) -> "StreamTracker":
+        """A stream tracker on a uoht checkpoint (or OSTrack's file). `mbpp`: True (paper defaults), False, or an
+        MBPPConfig. Crops are cut in the convention the weights were trained with, unless `crop_convention`.
 
         backend "torch" runs the checkpoint's model on `device`; "onnx" runs the file `onnx` (written by
         `uoht export` from this checkpoint) with onnxruntime on CPU (`threads` intra-op threads), or, when `onnx`
         is None, the checkpoint exported in memory (and checked against torch) first.
         """
+        model, trained = load_tracker(path)
+        convention = check_convention(crop_convention or trained.name)
         if backend == "torch":
-            model = tracker_from_checkpoint(path)
             if threads is not None:
                 torch.set_num_threads(threads)
-            return cls(_RecordingTracker(model, tracking_params(model), device=device), _mbpp_settings(mbpp))
+            params = tracking_params(model, convention)
+            return cls(_RecordingTracker(model, params, device=device), _mbpp_settings(mbpp))
         if backend != "onnx":
             raise DeployError(f"unknown backend {backend!r}; known: torch, onnx")
         from uoht_data.tracker.export import OnnxForward, onnx_session, serialise_onnx
 
         if onnx is None:
-            forward = OnnxForward(onnx_session(serialise_onnx(tracker_from_checkpoint(path)), threads))
+            forward = OnnxForward(onnx_session(serialise_onnx(model, crop_convention=convention), threads))
             return cls.from_forward(forward, mbpp)
-        tracker = cls.from_onnx(onnx, mbpp, threads)
-        if tracker._tracker.model.cfg != config_from_checkpoint(read_checkpoint(path), path):
+        forward = OnnxForward.from_file(onnx, threads)
+        if forward.cfg != model.cfg:
             raise DeployError(f"ONNX file was exported from another tracker than checkpoint {path}", onnx)
-        return tracker
+        return cls.from_forward(forward, mbpp, crop_convention=convention)
 
     @classmethod
     def from_onnx(cls, path: str | Path, mbpp: bool | MBPPConfig = True, threads: int | None = None,
                   providers: Sequence[object] | None = None) -> "StreamTracker":
-        """A stream tracker on a file `uoht export` wrote (its metadata holds the tracker config), run by
-        onnxruntime with `providers` (default CPU; e.g. TensorRT / CUDA execution providers on a GPU)."""
+        """A stream tracker on a file `uoht export` wrote (its metadata holds the tracker config and crop
+        convention), run by onnxruntime with `providers` (default CPU; e.g. TensorRT / CUDA execution providers)."""
         from uoht_data.tracker.export import OnnxForward
 
         return cls.from_forward(OnnxForward.from_file(path, threads, providers), mbpp)
 
     @classmethod
-    def from_forward(cls, forward: object, mbpp: bool | MBPPConfig = True) -> "StreamTracker":
-        """A stream tracker on an `export.OnnxForward` (or anything with its interface)."""
-        return cls(_RecordingTracker(forward, tracking_params(forward), device="cpu"), _mbpp_settings(mbpp))
+    def from_forward(cls, forward: "OnnxForward", mbpp: bool | MBPPConfig = True,
+                     crop_convention: str | None = None) -> "StreamTracker":
+        """A stream tracker on an `export.OnnxForward`, cropping in its recorded convention unless `crop_convention`.
+        """
+        params = tracking_params(forward, check_convention(crop_convention or forward.crop_convention))
+        return cls(_RecordingTracker(forward, params, device="cpu"), _mbpp_settings(mbpp))
 
     @property
     def state(self) -> list[float]:
