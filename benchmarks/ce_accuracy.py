@@ -18,7 +18,7 @@ import numpy as np
 from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.evaluation.score import score_boxes
 from uoht_data.evaluation.synthetic import write_lookalike_benchmark
-from uoht_data.tracker.checkpoint import tracker_from_checkpoint
+from uoht_data.tracker.checkpoint import load_tracker
 from uoht_data.tracker.export import export_onnx
 from uoht_data.tracker.stream import StreamTracker
 
@@ -46,10 +46,12 @@ def main() -> None:
         if root is None:
             root = folder / "benchmark"
             write_lookalike_benchmark(root, num_sequences=6, seed=0)
-        model = tracker_from_checkpoint(args.checkpoint)
-        print(f"checkpoint {args.checkpoint}: CE blocks {model.cfg.ce_loc}, keep ratios {model.cfg.ce_keep_ratio}")
+        model, trained = load_tracker(args.checkpoint)
+        print(f"checkpoint {args.checkpoint}: CE blocks {model.cfg.ce_loc}, keep ratios {model.cfg.ce_keep_ratio}, "
+              f"crops cut as {trained.name!r}")
         for keep_rate, label in ((None, "CE at the checkpoint's ratios"), (1.0, "CE off (keep rate 1.0)")):
-            onnx = export_onnx(model, folder / f"m-{keep_rate}.onnx", keep_rate=keep_rate).path
+            onnx = export_onnx(model, folder / f"m-{keep_rate}.onnx", keep_rate=keep_rate,
+                               crop_convention=trained.name).path
             for mbpp in (False, True):
                 tracker = StreamTracker.from_checkpoint(args.checkpoint, mbpp=mbpp, backend="onnx", onnx=onnx)
                 preds, gts = track_all(tracker, root / "benchmark.json", root)
