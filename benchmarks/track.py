@@ -26,12 +26,12 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from uoht_data.evaluation.synthetic import draw_fish, underwater_background  # noqa: E402
-from uoht_data.evaluation.track import mbpp_box, tracking_params  # noqa: E402
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor  # noqa: E402
 from uoht_data.tracker.checkpoint import save_checkpoint  # noqa: E402
 from uoht_data.tracker.export import OnnxForward, export_onnx  # noqa: E402
 from uoht_data.tracker.inference import Tracker  # noqa: E402
 from uoht_data.tracker.model import create_tracker  # noqa: E402
+from uoht_data.tracker.step import mbpp_box, tracking_params  # noqa: E402
 from uoht_data.tracker.stream import StreamTracker  # noqa: E402
 
 SIZE = (640, 480)  # width, height

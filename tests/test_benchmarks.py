@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from uoht_data.errors import BenchmarkError
-from uoht_data.evaluation.benchmarks import list_frames, load_benchmark, read_boxes
+from uoht_data.evaluation.benchmarks import load_benchmark, read_boxes
+from uoht_data.images import list_frames
 
 
 def test_uot100_subsets_are_fixed_to_28_plus_78() -> None:

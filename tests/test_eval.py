@@ -20,11 +20,12 @@ from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import load_benchmark, read_boxes
 from uoht_data.evaluation.results import is_complete, partial_path, write_atomic
 from uoht_data.evaluation.synthetic import write_lookalike_benchmark
-from uoht_data.evaluation.track import evaluate_benchmark, mbpp_box, read_frame, track_frame
+from uoht_data.evaluation.track import evaluate_benchmark, read_frame
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates, iou
 from uoht_data.tracker.checkpoint import payload_checksum, save_checkpoint
 from uoht_data.tracker.inference import Tracker, clip_box
 from uoht_data.tracker.model import OSTrack, create_tracker
+from uoht_data.tracker.step import mbpp_box, track_frame
 
 FRAMES = 8
 TIMING_KEYS = {"device", "mbpp", "candidates", "frames", "seconds", "fps", "mbpp_ms_per_frame", "sequences"}

@@ -1,14 +1,18 @@
-"""Decoding image files for pairs and tracking: the bytes are read by Python, then decoded by OpenCV.
+"""Image files for pairs and tracking: decoding (the bytes read by Python, then decoded by OpenCV), and the numbered
+frames of a sequence folder (`1.jpg`, `00000002.jpg` ...) in frame order.
 
 `cv2.imread` prints a warning on stderr for every missing or unreadable file (a second, unformatted error line
 beside uoht's own) and cannot open some non-UTF-8 file names; `np.fromfile` + `cv2.imdecode` has neither problem
 and decodes the same pixels.
 """
 
+import os
 from pathlib import Path
 
 import cv2
 import numpy as np
+
+from uoht_data.errors import BenchmarkError
 
 
 def read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
@@ -21,4 +25,25 @@ def read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray | None:
     return cv2.imdecode(data, flags) if data.size else None
 
 
-__all__ = ["read_image"]
+def list_frames(folder: Path, ext: str) -> list[Path]:
+    """Images `<n>.<ext>` of a folder sorted by the integer n; BenchmarkError when the folder is missing."""
+    try:
+        entries = [e.name for e in os.scandir(folder) if e.is_file()]
+    except OSError as exc:
+        raise BenchmarkError(f"image folder missing or unreadable: {exc.strerror}", folder) from exc
+    suffix = "." + ext.lower()
+    numbered: dict[int, str] = {}
+    for file_name in entries:
+        stem, dot, file_ext = file_name.rpartition(".")
+        if not dot or "." + file_ext.lower() != suffix:
+            continue
+        if not stem.isdigit():
+            raise BenchmarkError("frame file name is not an integer", folder / file_name)
+        number = int(stem)
+        if number in numbered:
+            raise BenchmarkError(f"two files for frame {number}: {numbered[number]} and {file_name}", folder)
+        numbered[number] = file_name
+    return [folder / numbered[n] for n in sorted(numbered)]
+
+
+__all__ = ["list_frames", "read_image"]

@@ -11,7 +11,6 @@ only in similar, RedSeaReptile in other); UTB180's release lists (116 + 64 = 180
 """
 
 import json
-import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
@@ -20,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from uoht_data.errors import BenchmarkError
+from uoht_data.images import list_frames
 
 PACKAGED_BENCHMARKS = ("uot100", "utb180")
 _PACKAGE_FILE = "uostrack_benchmarks.json"
@@ -248,27 +248,6 @@ def _parse(body: object, name: str, path: Path) -> Benchmark:
         # Keep the conventional order: all, similar, other, then the attribute subsets.
         subsets = {k: subsets[k] for k in ("all", "similar", "other")} | subsets
     return Benchmark(name, sequences, subsets)
-
-
-def list_frames(folder: Path, ext: str) -> list[Path]:
-    """Images `<n>.<ext>` of a folder sorted by the integer n; BenchmarkError when the folder is missing."""
-    try:
-        entries = [e.name for e in os.scandir(folder) if e.is_file()]
-    except OSError as exc:
-        raise BenchmarkError(f"image folder missing or unreadable: {exc.strerror}", folder) from exc
-    suffix = "." + ext.lower()
-    numbered: dict[int, str] = {}
-    for file_name in entries:
-        stem, dot, file_ext = file_name.rpartition(".")
-        if not dot or "." + file_ext.lower() != suffix:
-            continue
-        if not stem.isdigit():
-            raise BenchmarkError("frame file name is not an integer", folder / file_name)
-        number = int(stem)
-        if number in numbered:
-            raise BenchmarkError(f"two files for frame {number}: {numbered[number]} and {file_name}", folder)
-        numbered[number] = file_name
-    return [folder / numbered[n] for n in sorted(numbered)]
 
 
 def read_boxes(path: Path, allow_empty: bool = False) -> np.ndarray:

@@ -36,10 +36,11 @@ from uoht_data.evaluation.results import (
     write_atomic,
 )
 from uoht_data.images import read_image
-from uoht_data.mbpp import MBPPConfig, MotionPostProcessor, extract_candidates
+from uoht_data.mbpp import MBPPConfig, MotionPostProcessor
 from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION
-from uoht_data.tracker.inference import Tracker, TrackingParams
+from uoht_data.tracker.inference import Tracker
 from uoht_data.tracker.model import OSTrack
+from uoht_data.tracker.step import track_frame_boxes, tracking_params
 
 RESULT_PRECISION = 4  # decimals written per coordinate; sub-pixel detail is kept, the files stay small
 
@@ -72,72 +73,6 @@ def resolve_device(device: str | None = None) -> str:
     if device is not None:
         return device
     return "cuda" if torch.cuda.is_available() else "cpu"
-
-
-def tracking_params(model: OSTrack, crop_convention: str = DEFAULT_CROP_CONVENTION) -> TrackingParams:
-    """OSTrack's test-time settings with the crop sizes the model was built for, cut in `crop_convention`."""
-    return TrackingParams(template_size=model.cfg.template_size, search_size=model.cfg.search_size,
-                          crop_convention=crop_convention)
-
-
-def _to_numpy(value: object) -> np.ndarray:
-    """A map of `Tracker.track`'s raw outputs as a float32 host array."""
-    if isinstance(value, torch.Tensor):
-        return value.detach().float().cpu().numpy()
-    return np.asarray(value, dtype=np.float32)
-
-
-def mbpp_box(
-    post: MotionPostProcessor,
-    dbpp_box: Sequence[float],
-    raw: Mapping[str, object],
-    candidates: int,
-    image_size: tuple[int, int],
-    search_size: int,
-) -> list[float]:
-    """MBPP's box for one frame from a tracker's raw maps (`Tracker.track`'s second output).
-
-    Candidates: the top `candidates` cells of the un-windowed `score_map`, decoded and mapped back around
-    `raw["prev_box"]` (the search centre) and clipped into `image_size` (width, height); top-1 is the DBPP box.
-    The caller makes the result the tracker's state, so the next search is centred on it.
-    """
-    boxes, scores = extract_candidates(
-        _to_numpy(raw["score_map"]),
-        _to_numpy(raw["size_map"]),
-        _to_numpy(raw["offset_map"]),
-        candidates,
-        prev_box=raw["prev_box"],
-        resize_factor=float(raw["resize_factor"]),
-        search_size=search_size,
-        image_size=image_size,
-        nms_iou=None,  # `step` runs the NMS itself
-    )
-    return [float(v) for v in post.step(np.asarray(dbpp_box, dtype=np.float64), boxes, scores)]
-
-
-def track_frame(
-    tracker: Tracker, image: np.ndarray, post: MotionPostProcessor | None, candidates: int
-) -> tuple[list[float], float]:
-    """Track one frame (after `initialize`): the reported box and the seconds MBPP took (0 without it).
-
-    With `post`, MBPP's box replaces the DBPP box as `tracker.state`: the next frame is searched around it.
-    """
-    box, _, seconds = track_frame_boxes(tracker, image, post, candidates)
-    return box, seconds
-
-
-def track_frame_boxes(
-    tracker: Tracker, image: np.ndarray, post: MotionPostProcessor | None, candidates: int
-) -> tuple[list[float], list[float], float]:
-    """`track_frame` that also returns the tracker's own (DBPP) box: (reported box, DBPP box, MBPP seconds)."""
-    dbpp, raw = tracker.track(image)
-    if post is None:
-        return dbpp, dbpp, 0.0
-    start = time.perf_counter()
-    height, width = image.shape[:2]
-    box = mbpp_box(post, dbpp, raw, candidates, (width, height), tracker.params.search_size)
-    tracker.state = box
-    return box, dbpp, time.perf_counter() - start
 
 
 def read_frame(path: Path, sequence: str) -> np.ndarray:

@@ -14,8 +14,7 @@ import cv2
 import numpy as np
 
 from uoht_data.errors import DeployError
-from uoht_data.evaluation.benchmarks import list_frames
-from uoht_data.images import read_image
+from uoht_data.images import list_frames, read_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_FPS = 30.0  # frame rate of a rendered video when the source does not report one (folders, some cameras)

@@ -16,11 +16,11 @@ import numpy as np
 import torch
 
 from uoht_data.errors import DeployError
-from uoht_data.evaluation.track import track_frame, tracking_params
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor
 from uoht_data.pairs.convention import check_convention
 from uoht_data.tracker.checkpoint import load_tracker
 from uoht_data.tracker.inference import Tracker
+from uoht_data.tracker.step import track_frame, tracking_params
 
 if TYPE_CHECKING:
     from uoht_data.tracker.export import OnnxForward
