@@ -40,6 +40,8 @@ def _scan_options(progress: Progress, source: SourceSpec, workers: int) -> ScanO
 
 
 def _print_summary(console: Output, result: BuildResult) -> None:
+    for what in result.recovered:
+        console.info(what)  # e.g. "removed .m.tmp-123-ab12cd34 left by a killed build"
     table = Table(title=f"manifest {result.out}")
     for column in ("source", "kind", "sequences", "frames", "visible", "rejects"):
         numeric = column not in ("source", "kind")
