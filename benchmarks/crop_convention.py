@@ -8,7 +8,7 @@ is then tracked on the look-alike benchmark with both conventions (OSTrack's tes
 the diagonal is training and tracking alike, the off-diagonal what a mismatched convention costs.
 
 Run: python benchmarks/crop_convention.py [--work /tmp/uoht-bench-crops] [--epochs 40] [--seeds 0 1]
-(16 steps of batch 8 per epoch; on 2 CPU cores about 2 minutes per 600 steps.)
+(16 steps of batch 8 per epoch; one thread: about 3 minutes per 320 steps on a shared 2-core machine.)
 """
 
 import argparse
@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # on a shared 2-core machine two spinning OpenMP threads cost 10x
 
 CONVENTIONS = ("exact", "ostrack")
 SOURCES = {"lasot": "all", "got10k": "train", "coco": "train2017", "ruod": "train"}  # the demo's uoht recipe
@@ -78,15 +79,19 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=40, help="epochs of 16 steps")
     parser.add_argument("--batch", type=int, default=8)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--train", nargs="+", choices=CONVENTIONS, default=list(CONVENTIONS),
+                        help="conventions to train (a run folder already trained is reused)")
     args = parser.parse_args()
     manifest, bench_root = build(args.work)
     rows = []
     for seed in args.seeds:
-        for trained in CONVENTIONS:
+        for trained in args.train:
             checkpoint, steps, seconds = train_one(manifest, args.work / f"run-{trained}-{seed}", trained, seed,
                                                    args.epochs, args.batch)
+            # The convention it was trained with first: the one its checkpoint makes `uoht eval` use.
+            order = sorted(CONVENTIONS, key=lambda name: name != trained)
             scores = {tracked: auc(checkpoint, bench_root, args.work / f"results-{trained}-{seed}-{tracked}",
-                                   tracked) for tracked in CONVENTIONS}
+                                   tracked) for tracked in order}
             rows.append((seed, trained, steps, seconds, scores))
             print(f"seed {seed}, trained {trained}: {steps} steps in {seconds:.0f} s; AUC tracked exact "
                   f"{scores['exact']:.1f}, tracked ostrack {scores['ostrack']:.1f}", flush=True)
@@ -94,7 +99,7 @@ def main() -> None:
     print(f"{'seed':<6}{'trained':<10}{'tracked exact':>15}{'tracked ostrack':>17}")
     for seed, trained, _, _, scores in rows:
         print(f"{seed:<6}{trained:<10}{scores['exact']:>15.1f}{scores['ostrack']:>17.1f}")
-    for trained in CONVENTIONS:
+    for trained in args.train:
         same = [s[trained] for _, t, _, _, s in rows if t == trained]
         print(f"mean, trained and tracked {trained}: {sum(same) / len(same):.1f}")
 
