@@ -32,7 +32,9 @@ from uoht_data.tracker.train_config import TrainConfig, config_from_table, confi
 
 WIDTH, HEIGHT = 160, 120
 # 3 epochs of 4 steps of 8 pairs: small enough for a CPU core, long enough for the focal loss to fall clearly.
-RUN = {"size": "tiny", "samples_per_epoch": 32, "batch_size": 8, "num_workers": 0, "seed": 0}
+# An epoch checkpoint after every epoch, the newest two kept.
+RUN = {"size": "tiny", "samples_per_epoch": 32, "batch_size": 8, "num_workers": 0, "seed": 0, "save_every": 1,
+       "keep_last": 2}
 
 
 def _background(rng: np.random.Generator) -> np.ndarray:
@@ -141,15 +143,18 @@ def test_loss_falls_and_the_log_is_consistent(reference: Path) -> None:
 
 
 def test_run_folder_holds_epoch_checkpoints_last_config_and_plot(reference: Path, manifest: Path) -> None:
-    assert sorted(p.name for p in (reference / "checkpoints").iterdir()) == [
-        "epoch_0001.pt", "epoch_0002.pt", "epoch_0003.pt"]
+    assert sorted(p.name for p in (reference / "checkpoints").iterdir()) == ["epoch_0002.pt", "epoch_0003.pt"]
     assert not [p for p in reference.rglob("*") if p.name.endswith(".tmp")]
     last = read_checkpoint(reference / "last.pt")
     extra = last["extra"]
     assert (extra["epoch"], extra["step"], extra["epoch_complete"], extra["world_size"]) == (3, 12, True, 1)
     assert last["scheduler"]["last_epoch"] == 3 and len(last["optimizer"]["state"]) > 0
     model = tracker_from_checkpoint(reference / "checkpoints" / "epoch_0002.pt")
-    epoch2 = read_checkpoint(reference / "checkpoints" / "epoch_0002.pt")["net"]
+    epoch2_file = read_checkpoint(reference / "checkpoints" / "epoch_0002.pt")
+    # Epoch checkpoints hold the weights alone, as OSTrack's released files; last.pt the optimiser too.
+    assert epoch2_file["optimizer"] is None and epoch2_file["scheduler"] is None
+    assert epoch2_file["extra"]["epoch"] == 2 and "rng" not in epoch2_file["extra"]
+    epoch2 = epoch2_file["net"]
     assert not torch.equal(epoch2["box_head.conv5_ctr.weight"], last["net"]["box_head.conv5_ctr.weight"])
     assert torch.equal(model.state_dict()["box_head.conv5_ctr.weight"], epoch2["box_head.conv5_ctr.weight"])
     # config.toml is the resolved config and reads back to the same TrainConfig.
@@ -218,7 +223,7 @@ def test_config_toml_round_trip_and_errors(tmp_path: Path) -> None:
     assert config_from_table({"manifest": "m", "train": {"lr": 1}}, path, epochs=7).optim().epochs == 7
     assert config_from_table({"manifest": "m"}, path).manifest == str(tmp_path / "m")  # relative to the file
     for raw, message in (({"manifest": "m", "train": {"epoch": 3}}, "unknown key 'epoch' in \\[train\\]"),
-                         ({"manifest": "m", "optim": {}}, "unknown key 'optim' at the top level"),
+                         ({"manifest": "m", "optim": {}}, "unknown table \\[optim\\] at the top level"),
                          ({"manifest": "m", "train": {"batch_size": "8"}}, "train.batch_size' must be int"),
                          ({"manifest": "m", "model": {"size": "huge"}}, "size = 'huge'"),
                          ({"model": {"size": "tiny"}}, "no manifest")):
@@ -330,3 +335,18 @@ def test_dataclass_defaults_are_ostracks() -> None:
     assert (config.size, config.batch_size, config.samples_per_epoch) == ("base", 32, 60000)
     assert (optim.epochs, optim.lr, optim.lr_drop_epoch, optim.weight_decay) == (300, 4e-4, 240, 1e-4)
     assert dataclasses.replace(config, lr=1e-3).optim().lr == 1e-3
+
+
+def test_config_bounds_state_the_limit(tmp_path: Path) -> None:
+    path = tmp_path / "c.toml"
+    for key, value, words in (("samples_per_epoch", 10**12, "samples_per_epoch must be <= 100000000, got "
+                                                            "1000000000000: the sampler holds an epoch's stream"),
+                              ("epochs", 10**5, "epochs must be <= 9999"), ("num_workers", 10**4, "<= 256"),
+                              ("save_every", 0, "save_every must be >= 1"), ("keep_last", -1, "keep_last must be >= 0"),
+                              ("seed", 2**64, "seed must be <= 9223372036854775807")):
+        with pytest.raises(TrainError, match=words) as info:
+            config_from_table({"manifest": "m", "train": {key: value}}, path)
+        assert info.value.path == path and "\n" not in str(info.value)
+    config = config_from_table({"manifest": "m", "train": {"save_every": 5, "keep_last": 0}}, path)
+    assert (config.save_every, config.keep_last) == (5, 0)
+    assert (TrainConfig(manifest="m").save_every, TrainConfig(manifest="m").keep_last) == (10, 5)

@@ -17,6 +17,10 @@ class UohtError(Exception):
         return f"{where}: {self.message}" if where else self.message
 
 
+class CheckFailed(UohtError):
+    """The input was readable but a check the user asked for failed (rejects under `--strict`): exit code 1."""
+
+
 class SpecError(UohtError):
     """A manifest spec (TOML) is invalid: unknown key or kind, duplicate name, missing root, bad value."""
 
@@ -43,3 +47,8 @@ class CheckpointError(UohtError):
 
 class TrainError(UohtError):
     """A training run cannot start or resume: invalid config (TOML or flags), run folder in the way, no last.pt."""
+
+
+class DeployError(UohtError):
+    """Deployment cannot go on: unreadable video / image folder / camera, a bad init box, the [deploy] extra
+    missing, or an ONNX file that does not fit the tracker."""

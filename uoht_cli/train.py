@@ -5,11 +5,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 
+from uoht_cli.output import EXIT_INTERRUPTED, exit_codes, output
 from uoht_data._toml import read_toml
 from uoht_data.balance import parse_weights
-from uoht_data.errors import TrainError, UohtError
+from uoht_data.errors import TrainError
 from uoht_data.tracker.train_config import PRESETS, TrainConfig, config_from_table
 
 
@@ -20,7 +20,7 @@ def _read_config(path: Path, overrides: dict[str, object]) -> TrainConfig:
 def train_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Run folder: metrics.jsonl, checkpoints/, last.pt, "
                                       "config.toml, loss.png.")],
-    config: Annotated[Path | None, typer.Argument(help="Config TOML (`manifest`, \\[model], \\[train], \\[sampling]); "
+    config: Annotated[Path | None, typer.Argument(help="Config TOML (`manifest`, [model], [train], [sampling]); "
                                                   "default with --resume: OUT/config.toml.")] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in OUT from OUT/last.pt.")] = False,
     init_checkpoint: Annotated[Path | None, typer.Option(help="Start from these weights (OSTrack_ep0300.pth.tar "
@@ -44,6 +44,12 @@ def train_command(
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast on CUDA.")] = None,
     max_minutes: Annotated[float | None, typer.Option(help="Stop after the epoch in which this wall-clock budget "
                                                            "(minutes) runs out.")] = None,
+    save_every: Annotated[int | None, typer.Option(help="Write a weights-only epoch checkpoint every N epochs "
+                                                   "(and after the last; default 10).")] = None,
+    keep_last: Annotated[int | None, typer.Option(help="Keep the newest N epoch checkpoints, 0 = all (default 5); "
+                                                  "last.pt is always kept.")] = None,
+    allow_changed_manifest: Annotated[bool, typer.Option("--allow-changed-manifest", help="With --resume: continue "
+                                                         "even though the manifest's content changed.")] = False,
     crop_convention: Annotated[str | None, typer.Option(help="Training crops: exact | ostrack (as OSTrack cuts "
                                                              "them; for fine-tuning OSTrack's weights).")] = None,
     progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Show a progress bar.")] = True,
@@ -54,15 +60,16 @@ def train_command(
     writes OUT/last.pt mid-epoch and exits 130; `--resume` continues exactly there. Config, run-folder and
     data errors are one line and exit 2.
     """
-    console = Console(stderr=True)
+    console = output()
     main = os.environ.get("RANK", "0") == "0"
-    try:
+    with exit_codes(console):
         overrides: dict[str, object] = {
             "manifest": manifest, "size": size, "preset": preset, "epochs": epochs,
             "samples_per_epoch": samples_per_epoch, "batch_size": batch_size, "num_workers": num_workers, "lr": lr,
             "seed": seed, "group_by": group_by, "ce_start_epoch": ce_start_epoch, "ce_warm_epochs": ce_warm_epochs,
             "device": device, "bf16": bf16, "max_minutes": max_minutes, "init_checkpoint": init_checkpoint,
-            "pretrained_backbone": pretrained_backbone, "crop_convention": crop_convention,
+            "pretrained_backbone": pretrained_backbone, "save_every": save_every, "keep_last": keep_last,
+            "crop_convention": crop_convention,
             "weights": None if weights is None else parse_weights(weights),
         }
         overrides = {k: str(v.resolve()) if isinstance(v, Path) else v for k, v in overrides.items()}
@@ -70,16 +77,17 @@ def train_command(
             raise TrainError("give a config TOML (or --resume to reuse OUT/config.toml)")
         parsed = _read_config(config if config is not None else out / "config.toml", overrides)
         from uoht_data.tracker.train import train  # torch is imported only when a run starts
+        from uoht_data.tracker.train_folder import inspect_run_folder
 
-        result = train(parsed, out, resume=resume, progress=progress)
-    except UohtError as exc:
-        console.print(f"[red]error:[/] {exc}", highlight=False, soft_wrap=True)
-        raise typer.Exit(2) from None
+        if resume and main and inspect_run_folder(out).state == "no-checkpoint":
+            console.info(f"{out}: the run stopped before its first checkpoint (no last.pt); restarting it from "
+                         "step 0")
+        result = train(parsed, out, resume=resume, progress=progress, allow_changed_manifest=allow_changed_manifest)
     if not main:
         return
     if result.interrupted:
-        console.print(f"interrupted at epoch {result.epoch + 1}, step {result.step}: state saved to "
-                      f"{result.out / 'last.pt'}; continue with --resume", highlight=False, soft_wrap=True)
-        raise typer.Exit(130)
-    console.print(f"trained {result.epoch} epochs ({result.step} steps): {result.out / 'last.pt'}, "
-                  f"{result.out / 'metrics.jsonl'}, {result.out / 'loss.png'}", highlight=False, soft_wrap=True)
+        console.info(f"interrupted at epoch {result.epoch + 1}, step {result.step}: state saved to "
+                     f"{result.out / 'last.pt'}; continue with --resume")
+        raise typer.Exit(EXIT_INTERRUPTED)
+    console.result(f"trained {result.epoch} epochs ({result.step} steps)")
+    console.wrote(result.out, "last.pt, checkpoints/, metrics.jsonl, loss.png, config.toml")

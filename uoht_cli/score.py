@@ -1,0 +1,90 @@
+"""`uoht score`: one-pass-evaluation scores of result folders on UOT100 / UTB180 (or a benchmark JSON), per subset."""
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from uoht_cli.output import exit_codes, out_file, output, table
+from uoht_data.errors import UohtError
+from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
+from uoht_data.evaluation.score import ScoreReport, score_results
+
+_PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
+
+
+def score_command(
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, or a benchmark JSON file (e.g. a synthetic "
+                                                "benchmark's benchmark.json).")],
+    root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
+    results: Annotated[list[Path], typer.Option(help="Folder of <sequence>.txt results; repeat to compare several.")],
+    json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
+    plot: Annotated[Path | None, typer.Option(help="Write the success, precision and normalised-precision plots "
+                                                   "(.png, .pdf or .svg).")] = None,
+    csv_out: Annotated[Path | None, typer.Option("--csv", help="Write the per-sequence scores (every run) as CSV "
+                                                               "here.")] = None,
+    table_format: Annotated[str | None, typer.Option("--table", help="Print the per-run summary (AUC, P, P-Norm per "
+                                                                     "subset) as md or latex, for a paper, instead "
+                                                                     "of the console table.")] = None,
+    exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size, instead of "
+                                                       "OSTrack's convention (they stay in).")] = False,
+    skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
+                                                    "folder, instead of failing.")] = False,
+    sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
+) -> None:
+    """Score each RESULTS folder against the ground truth under ROOT: AUC, precision@20px, normalised precision@0.20.
+
+    All folders are scored on the same sequences, side by side per subset (all, similar, other, attributes).
+    A missing sequence or result file, or a malformed line, is one error line naming it (exit 2).
+    """
+    console = output()
+    names = None if sequences is None else [n.strip() for n in sequences.split(",") if n.strip()]
+    with exit_codes(console):
+        if json_out is not None:
+            out_file(json_out, (".json",), "--json")
+        if plot is not None:
+            out_file(plot, _PLOT_SUFFIXES, "--plot")
+        if csv_out is not None:
+            out_file(csv_out, (".csv",), "--csv")
+        if table_format is not None and table_format not in TABLE_FORMATS:
+            raise UohtError(f"--table must be {' or '.join(TABLE_FORMATS)}, got {table_format!r}")
+        bench = load_benchmark(benchmark)
+        report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
+    for warning in report.warnings:
+        console.warn(warning)
+    if report.skipped:
+        console.warn(f"skipped {len(report.skipped)} missing sequence(s): {', '.join(report.skipped)}")
+    if table_format is None:
+        console.show(_table(report))
+    else:
+        for line in format_table(report, table_format).splitlines():  # one result line each (printed literally)
+            console.result(line)
+    if json_out is not None:
+        json_out.write_text(json.dumps(report.to_json(), indent=1), encoding="utf-8")
+        console.wrote(json_out, "scores (JSON)")
+    if csv_out is not None:
+        write_csv(report, csv_out)
+        console.wrote(csv_out, "per-sequence scores (CSV)")
+    if plot is not None:
+        plot_curves(report, plot)
+        console.wrote(plot, "success, precision and normalised-precision plots")
+
+
+def _table(report: ScoreReport) -> Table:
+    """One row per subset and result folder (runs of a subset side by side), AUC, nP@0.2 and P@20 as columns:
+    narrow enough for 80 columns however many folders, and each run named in full."""
+    grid = table(f"{report.benchmark.name}: one-pass evaluation (%)", ("subset", "run", "seqs", "AUC", "nP@0.2",
+                                                                        "P@20"), ("subset", "run"))
+    for subset, members in report.benchmark.subsets.items():
+        parts = [scores.subset(members) for scores in report.scores]
+        if not parts[0].names:
+            continue
+        for k, (label, part) in enumerate(zip(report.labels, parts, strict=True)):
+            summary = part.summary()
+            grid.add_row(subset if k == 0 else "", label, str(len(part.names)), f"{summary['auc']:.2f}",
+                         f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
+                         end_section=k == len(parts) - 1)
+    return grid
