@@ -69,7 +69,7 @@ def auc(checkpoint: Path, bench_root: Path, out: Path, convention: str) -> float
 
     model, _ = load_tracker(checkpoint)
     benchmark = load_benchmark(str(bench_root / "benchmark.json"))
-    evaluate_benchmark(model, benchmark, bench_root, out, device="cpu", crop_convention=convention)
+    evaluate_benchmark(model, benchmark, bench_root, out, device="cpu", crop_convention=convention, overwrite=True)
     return score_results(benchmark, bench_root, [out]).scores[0].summary()["auc"]
 
 
