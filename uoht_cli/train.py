@@ -82,7 +82,8 @@ def train_command(
         if resume and main and inspect_run_folder(out).state == "no-checkpoint":
             console.info(f"{out}: the run stopped before its first checkpoint (no last.pt); restarting it from "
                          "step 0")
-        result = train(parsed, out, resume=resume, progress=progress, allow_changed_manifest=allow_changed_manifest)
+        result = train(parsed, out, resume=resume, progress=console.stderr if progress else None,
+                       allow_changed_manifest=allow_changed_manifest)
     if not main:
         return
     if result.interrupted:

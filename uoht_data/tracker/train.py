@@ -23,7 +23,7 @@ import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 import torch.distributed as dist
@@ -66,6 +66,9 @@ from uoht_data.tracker.train_folder import (
     remove_stale_temp_files,
 )
 from uoht_data.tracker.train_metrics import LOSS_KEYS, MetricsLog, plot_losses, read_metrics, truncate_metrics
+
+if TYPE_CHECKING:  # rich is imported only when a progress bar is shown
+    from rich.console import Console
 
 
 @dataclass(frozen=True)
@@ -112,21 +115,21 @@ def _batches(loader: DataLoader, stop: StopOnSignal) -> Iterator[dict[str, Any]]
         yield batch
 
 
-def _progress(enabled: bool, epochs: int) -> Any:
-    """A rich progress bar (epoch, step, loss, lr, samples/s) or None."""
-    if not enabled:
+def _progress(console: "Console | None", epochs: int) -> Any:
+    """A rich progress bar (epoch, step, loss, lr, samples/s) on the caller's console, or None."""
+    if console is None:
         return None
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     return Progress(
-        TextColumn(f"epoch {{task.fields[epoch]}}/{epochs}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.4f}  lr {task.fields[lr]:.2e}  {task.fields[sps]:.1f} samples/s"),
-        TimeRemainingColumn(), console=Console(stderr=True), transient=False,
+        TextColumn(f"epoch {{task.fields[epoch]}}/{epochs}", markup=False), BarColumn(), MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]:.4f}  lr {task.fields[lr]:.2e}  {task.fields[sps]:.1f} samples/s",
+                   markup=False),
+        TimeRemainingColumn(), console=console, transient=False,
     )
 
 
-def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: bool = False,
+def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: "Console | None" = None,
           allow_changed_manifest: bool = False) -> TrainResult:
     """Train (or, with `resume`, continue) the run in folder `out`; see the module docstring for what it writes.
 
@@ -134,8 +137,8 @@ def train(config: TrainConfig, out: str | Path, resume: bool = False, progress: 
     first (`TrainResult.interrupted`). `out` is created with its parents; a folder that is not a uoht run's is
     refused. A run stopped before its first checkpoint resumes from step 0. Config, run-folder and resume
     problems are `TrainError`s, unreadable checkpoints `CheckpointError`s; data problems are the manifest's and
-    sources' own errors. `allow_changed_manifest` resumes even though the manifest's content changed. `progress`
-    shows a rich progress bar on rank 0.
+    sources' own errors. `allow_changed_manifest` resumes even though the manifest's content changed. `progress`: a
+    rich console (the CLI's stderr) to show a progress bar on, on rank 0; None shows none.
     """
     config = config.resolved()
     out = Path(out).resolve()
@@ -302,7 +305,7 @@ class _Run:
                       grad_norm=grad_norm)
         return record, values[-1] > 0
 
-    def run(self, progress: bool) -> TrainResult:
+    def run(self, progress: "Console | None") -> TrainResult:
         out, ctx, config = self.out, self.ctx, self.config
         metrics = None
         if ctx.is_main:
@@ -311,7 +314,7 @@ class _Run:
             _write_atomically(out / "config.toml", config_to_toml(config))
             truncate_metrics(out / "metrics.jsonl", self.step)
             metrics = MetricsLog(out / "metrics.jsonl")
-        bar = _progress(progress and ctx.is_main, config.epochs)
+        bar = _progress(progress if ctx.is_main else None, config.epochs)
         interrupted = False
         last_done = self.epoch - 1
         deadline = None if config.max_minutes is None else time.monotonic() + 60 * config.max_minutes
