@@ -7,18 +7,20 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from uoht_cli.output import exit_codes, out_file, output, table
+from uoht_cli.output import Output, exit_codes, out_file, output, table
 from uoht_data.errors import UohtError
 from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.got10k import Got10kScores, read_val_split, score_folder
 from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
-from uoht_data.evaluation.score import ScoreReport, score_results
+from uoht_data.evaluation.score import ScoreReport, result_labels, score_results
 
 _PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
 
 
 def score_command(
-    benchmark: Annotated[str, typer.Option(help="uot100, utb180, or a benchmark JSON file (e.g. a synthetic "
-                                                "benchmark's benchmark.json).")],
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, got10k-val (AO / SR with the got10k toolkit's "
+                                                "protocol; ROOT holds val/), or a benchmark JSON file (e.g. a "
+                                                "synthetic benchmark's benchmark.json).")],
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
     results: Annotated[list[Path], typer.Option(help="Folder of <sequence>.txt results; repeat to compare several.")],
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
@@ -51,6 +53,9 @@ def score_command(
             out_file(csv_out, (".csv",), "--csv")
         if table_format is not None and table_format not in TABLE_FORMATS:
             raise UohtError(f"--table must be {' or '.join(TABLE_FORMATS)}, got {table_format!r}")
+        if benchmark.lower() == "got10k-val":
+            _got10k_val(console, root, list(results), json_out, plot, csv_out, table_format, names)
+            return
         bench = load_benchmark(benchmark)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
     for warning in report.warnings:
@@ -88,3 +93,32 @@ def _table(report: ScoreReport) -> Table:
                          f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
                          end_section=k == len(parts) - 1)
     return grid
+
+
+def _got10k_val(console: Output, root: Path, results: list[Path], json_out: Path | None, plot: Path | None,
+                csv_out: Path | None, table_format: str | None, names: list[str] | None) -> None:
+    """GOT-10k val: AO, SR@0.5 and SR@0.75 of each result folder (`uoht_data.evaluation.got10k`)."""
+    for given, option in ((plot, "--plot"), (csv_out, "--csv"), (table_format, "--table")):
+        if given is not None:
+            raise UohtError(f"{option} is not available for got10k-val (it reports AO and SR only)")
+    sequences = read_val_split(root)
+    if names is not None:
+        known = {s.name for s in sequences}
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise UohtError(f"got10k-val has no sequence {unknown[0]!r}", root / "val" / "list.txt")
+        sequences = [s for s in sequences if s.name in set(names)]
+    labels = result_labels(results)
+    scores: list[Got10kScores] = [score_folder(sequences, folder) for folder in results]
+    grid = table("got10k-val: GOT-10k toolkit protocol (%)", ("run", "seqs", "frames", "AO", "SR@0.5", "SR@0.75"),
+                 ("run",))
+    for label, part in zip(labels, scores, strict=True):
+        summary = part.summary()
+        grid.add_row(label, str(len(part.names)), str(sum(len(i) for i in part.ious)), f"{summary['ao']:.2f}",
+                     f"{summary['sr50']:.2f}", f"{summary['sr75']:.2f}")
+    console.show(grid)
+    if json_out is not None:
+        reports = {label: part.to_json() for label, part in zip(labels, scores, strict=True)}
+        json_out.write_text(json.dumps(next(iter(reports.values())) if len(reports) == 1 else reports, indent=1),
+                            encoding="utf-8")
+        console.wrote(json_out, "scores (JSON)")
