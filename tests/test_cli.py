@@ -8,7 +8,8 @@ from typer.testing import CliRunner
 from uoht_cli.app import app
 from uoht_data import __version__
 
-COMMANDS = ["build-manifest", "stats", "preview-pairs", "train", "eval", "score", "track", "export", "demo"]
+COMMANDS = ["build-manifest", "stats", "preview-pairs", "train", "eval", "score", "pack-submission", "track", "export",
+            "demo"]
 
 
 def test_version_and_commands_in_pipeline_order() -> None:

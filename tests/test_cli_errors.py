@@ -110,6 +110,17 @@ CASES = [
                                         str(t / "c[/b].xyz")], 2, ["c[/b].xyz"]),
     ("score missing results", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
                                             str(w.benchmark), "--results", str(t / "res[/b]")], 2, ["res[/b]"]),
+    ("pack-submission missing sequence", lambda w, t: ["pack-submission", _results(t), "--benchmark",
+                                                       "trackingnet-test", "--root", _tn_root(t), "--out",
+                                                       str(t / "s.zip")], 2,
+     ["r[x]", "no result for sequence b[1]"]),
+    ("pack-submission --out .tar", lambda w, t: ["pack-submission", str(t), "--benchmark", "got10k-test", "--root",
+                                                 str(t), "--out", str(t / "s[/b].tar")], 2, ["s[/b].tar", ".zip"]),
+    ("pack-submission unknown benchmark", lambda w, t: ["pack-submission", str(t), "--benchmark", "[lasot]",
+                                                        "--root", str(t), "--out", str(t / "s.zip")], 2,
+     ["[lasot]", "got10k-test or trackingnet-test"]),
+    ("score got10k-val missing list", lambda w, t: ["score", "--benchmark", "got10k-val", "--root", str(t / "g[/b]"),
+                                                    "--results", str(t)], 2, ["g[/b]"]),
     ("track bad --init", lambda w, t: _track(w, "1,2,[x]"), 2, ["--init", "1,2,[x]"]),
     ("track --init outside the frame", lambda w, t: _track(w, "5000,5,10,10"), 2, ["outside the"]),
     ("track --init without size", lambda w, t: _track(w, "5,5,0,10"), 2, ["has no size"]),
@@ -137,6 +148,20 @@ CASES = [
                                          str(w.benchmark), "--results", str(w.benchmark), "--table", "[html]"], 2,
      ["--table must be md or latex", "[html]"]),
 ]
+
+
+def _results(t: Path) -> str:
+    """A results folder `r[x]` holding a result for another sequence only."""
+    return str(Path(_write(t / "r[x]" / "a.txt", "1,2,3,4\n")).parent)
+
+
+def _tn_root(t: Path) -> str:
+    """A TrackingNet TEST layout with one sequence `b[1]` of two frames."""
+    root = t / "tn"
+    _write(root / "TEST" / "anno" / "b[1].txt", "1,2,3,4\n")
+    for i in range(2):
+        _write(root / "TEST" / "frames" / "b[1]" / f"{i}.jpg", "")
+    return str(root)
 
 
 def _latin1(t: Path) -> str:

@@ -7,6 +7,7 @@ import typer
 from uoht_cli import build, demo, stats
 from uoht_cli import eval as eval_cli
 from uoht_cli import export as export_cli
+from uoht_cli import pack as pack_cli
 from uoht_cli import preview as preview_cli
 from uoht_cli import score as score_cli
 from uoht_cli import track as track_cli
@@ -43,6 +44,7 @@ app.command("preview-pairs")(preview_cli.preview_pairs_command)
 app.command("train")(train_cli.train_command)
 app.command("eval")(eval_cli.eval_command)
 app.command("score")(score_cli.score_command)
+app.command("pack-submission")(pack_cli.pack_submission_command)
 app.command("track")(track_cli.track_command)
 app.command("export")(export_cli.export_command)
 app.command("demo")(demo.demo_command)

@@ -1,0 +1,163 @@
+"""Submission zips for the benchmarks without public ground truth: GOT-10k test and TrackingNet test.
+
+The evaluation servers take a zip of result files in a fixed layout:
+- GOT-10k test (got-10k.aitestunion.com; the layout the `got10k` toolkit's `report` zips): `<seq>/<seq>_001.txt`
+  (one `x,y,w,h` line per frame, the first frame's box included) and `<seq>/<seq>_time.txt` (seconds per frame,
+  one line per frame) for every sequence of `test/list.txt`;
+- TrackingNet test (eval.ai): `<seq>.txt` at the top of the zip, one `x,y,w,h` line per frame, for every sequence
+  of `TEST/anno/`.
+
+Frame counts come from the dataset's own layout under its root: GOT-10k `test/<seq>/00000001.jpg...` (names from
+`test/list.txt`, read by the GOT-10k source reader's `read_list`), TrackingNet `TEST/frames/<seq>/0.jpg...`. Results
+are `uoht eval`'s flat `<seq>.txt` (or, for GOT-10k, already `<seq>/<seq>_001.txt`); GOT-10k times come from a
+`<seq>_time.txt` beside them, else from the per-sequence seconds of `timing.json` (spread evenly over the frames).
+A missing sequence, a wrong line count or a malformed line is a BenchmarkError naming the file and what is wrong;
+nothing is written then.
+"""
+
+import json
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from uoht_data.errors import BenchmarkError
+from uoht_data.evaluation.benchmarks import list_frames, read_boxes
+from uoht_data.sources.got10k import read_list
+
+SUBMISSION_BENCHMARKS = ("got10k-test", "trackingnet-test")
+TIMING_FILE = "timing.json"  # what `uoht eval` writes (uoht_data.evaluation.results, which needs torch)
+_ZIP_DATE = (2020, 1, 1, 0, 0, 0)  # a fixed timestamp: the same results always give the same zip bytes
+
+
+@dataclass(frozen=True)
+class SplitSequence:
+    """One sequence of a test split: its name and how many frames the dataset holds."""
+
+    name: str
+    frames: int
+
+
+def got10k_test_sequences(root: str | Path) -> list[SplitSequence]:
+    """The sequences of `<root>/test/list.txt` with their image counts; a listed folder without images is an
+    error naming it."""
+    folder = Path(root) / "test"
+    names = [n for n in read_list(folder / "list.txt") if n]
+    return [SplitSequence(name, _count_frames(folder / name, name)) for name in names]
+
+
+def trackingnet_test_sequences(root: str | Path) -> list[SplitSequence]:
+    """The sequences of `<root>/TEST/anno/*.txt` with the image counts of `TEST/frames/<seq>/`."""
+    anno = Path(root) / "TEST" / "anno"
+    if not anno.is_dir():
+        raise BenchmarkError("no TEST/anno folder under the TrackingNet root", anno)
+    names = sorted(p.stem for p in anno.iterdir() if p.suffix == ".txt" and p.is_file())
+    if not names:
+        raise BenchmarkError("no <sequence>.txt in TrackingNet's TEST/anno", anno)
+    return [SplitSequence(name, _count_frames(Path(root) / "TEST" / "frames" / name, name)) for name in names]
+
+
+def _count_frames(folder: Path, name: str) -> int:
+    frames = list_frames(folder, "jpg")
+    if not frames:
+        raise BenchmarkError(f"sequence {name} has no .jpg frame", folder)
+    return len(frames)
+
+
+def split_sequences(benchmark: str, root: str | Path) -> list[SplitSequence]:
+    """The test sequences of `got10k-test` or `trackingnet-test` under the dataset root."""
+    if benchmark == "got10k-test":
+        return got10k_test_sequences(root)
+    if benchmark == "trackingnet-test":
+        return trackingnet_test_sequences(root)
+    raise BenchmarkError(f"no submission layout for benchmark {benchmark!r} (expected "
+                         f"{' or '.join(SUBMISSION_BENCHMARKS)})")
+
+
+def _result_file(results: Path, name: str, nested: bool) -> Path:
+    candidates = ([results / name / f"{name}_001.txt"] if nested else []) + [results / f"{name}.txt"]
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise BenchmarkError(f"no result for sequence {name} (expected {candidates[-1].name})", results)
+
+
+def _checked_boxes(path: Path, frames: int) -> np.ndarray:
+    boxes = read_boxes(path)
+    if len(boxes) != frames:
+        raise BenchmarkError(f"{len(boxes)} lines for the {frames} frames of the sequence", path)
+    if not np.isfinite(boxes).all():
+        line = int(np.argmax(~np.isfinite(boxes).all(axis=1)))
+        raise BenchmarkError(f"box {boxes[line].tolist()} is not finite", path, line + 1)
+    return boxes
+
+
+def _times(results: Path, sequence: SplitSequence, timing: dict[str, object] | None) -> np.ndarray:
+    """Seconds per frame of a GOT-10k sequence: its `_time.txt`, else its timing.json entry spread evenly."""
+    for path in (results / sequence.name / f"{sequence.name}_time.txt", results / f"{sequence.name}_time.txt"):
+        if path.is_file():
+            try:
+                rows = [line.replace(",", " ").split() for line in path.read_text(encoding="utf-8").splitlines()]
+                values = np.array([float(row[0]) for row in rows if row])
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise BenchmarkError(f"cannot read frame times: {exc}", path) from None
+            if len(values) != sequence.frames:
+                raise BenchmarkError(f"{len(values)} lines for the {sequence.frames} frames of the sequence", path)
+            return values
+    entries = (timing or {}).get("sequences")
+    entry = entries.get(sequence.name) if isinstance(entries, dict) else None
+    if not isinstance(entry, dict) or not isinstance(entry.get("seconds"), int | float):
+        raise BenchmarkError(f"no time for sequence {sequence.name} (expected {sequence.name}_time.txt or its "
+                             f"entry in {TIMING_FILE})", results)
+    return np.full(sequence.frames, float(entry["seconds"]) / sequence.frames)
+
+
+def _read_timing(path: Path) -> dict[str, object] | None:
+    """`uoht eval`'s timing.json, None when absent; unreadable JSON is an error naming it."""
+    if not path.is_file():
+        return None
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise BenchmarkError(f"cannot read timing: {exc}", path) from None
+    return value if isinstance(value, dict) else None
+
+
+def _box_text(boxes: np.ndarray) -> str:
+    return "".join(",".join(f"{v:.4f}" for v in box) + "\n" for box in boxes)
+
+
+def submission_entries(benchmark: str, root: str | Path, results: str | Path) -> dict[str, str]:
+    """Zip entry name -> text for every sequence of the test split, all checked before anything is written."""
+    results = Path(results)
+    if not results.is_dir():
+        raise BenchmarkError("results folder is missing", results)
+    sequences = split_sequences(benchmark, root)
+    entries: dict[str, str] = {}
+    if benchmark == "trackingnet-test":
+        for seq in sequences:
+            entries[f"{seq.name}.txt"] = _box_text(_checked_boxes(_result_file(results, seq.name, False), seq.frames))
+        return entries
+    timing = _read_timing(results / TIMING_FILE)
+    for seq in sequences:
+        boxes = _checked_boxes(_result_file(results, seq.name, True), seq.frames)
+        entries[f"{seq.name}/{seq.name}_001.txt"] = _box_text(boxes)
+        entries[f"{seq.name}/{seq.name}_time.txt"] = "".join(f"{t:.8f}\n" for t in _times(results, seq, timing))
+    return entries
+
+
+def pack_submission(benchmark: str, root: str | Path, results: str | Path, out: str | Path) -> int:
+    """Check the results against the test split and write the server's zip to `out`; the number of sequences."""
+    entries = submission_entries(benchmark, root, results)
+    out = Path(out)
+    temporary = out.with_name(f".{out.name}.partial")
+    with zipfile.ZipFile(temporary, "w", zipfile.ZIP_DEFLATED) as archive:
+        for name in sorted(entries):
+            archive.writestr(zipfile.ZipInfo(name, _ZIP_DATE), entries[name], zipfile.ZIP_DEFLATED)
+    temporary.replace(out)
+    return len({name.split("/")[0].removesuffix(".txt") for name in entries})
+
+
+__all__ = ["SUBMISSION_BENCHMARKS", "SplitSequence", "got10k_test_sequences", "pack_submission", "submission_entries",
+           "split_sequences", "trackingnet_test_sequences"]
