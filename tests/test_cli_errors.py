@@ -121,6 +121,13 @@ CASES = [
      ["[lasot]", "got10k-test or trackingnet-test"]),
     ("score got10k-val missing list", lambda w, t: ["score", "--benchmark", "got10k-val", "--root", str(t / "g[/b]"),
                                                     "--results", str(t)], 2, ["g[/b]"]),
+    ("score --radar .xyz", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"), "--root",
+                                         str(w.benchmark), "--results", str(w.benchmark), "--radar",
+                                         str(t / "r[/b].xyz")], 2, ["r[/b].xyz", "--radar"]),
+    ("score --lasot-attributes missing", lambda w, t: ["score", "--benchmark", str(w.benchmark / "benchmark.json"),
+                                                       "--root", str(w.benchmark), "--results", _copy_gt(w, t),
+                                                       "--attributes", "--lasot-attributes", str(t / "att[/b]")], 2,
+     ["att[/b]", "attribute folder"]),
     ("track bad --init", lambda w, t: _track(w, "1,2,[x]"), 2, ["--init", "1,2,[x]"]),
     ("track --init outside the frame", lambda w, t: _track(w, "5000,5,10,10"), 2, ["outside the"]),
     ("track --init without size", lambda w, t: _track(w, "5,5,0,10"), 2, ["has no size"]),
@@ -148,6 +155,12 @@ CASES = [
                                          str(w.benchmark), "--results", str(w.benchmark), "--table", "[html]"], 2,
      ["--table must be md or latex", "[html]"]),
 ]
+
+
+def _copy_gt(w: World, t: Path) -> str:
+    """A results folder holding the benchmark's ground truth as its result."""
+    return str(Path(_write(t / "res" / "Video_0001.txt",
+                           (w.benchmark / "Video_0001" / "groundtruth_rect.txt").read_text())).parent)
 
 
 def _results(t: Path) -> str:

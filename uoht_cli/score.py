@@ -9,6 +9,13 @@ from rich.table import Table
 
 from uoht_cli.output import Output, exit_codes, out_file, output, table
 from uoht_data.errors import UohtError
+from uoht_data.evaluation.attributes import (
+    AttributeRow,
+    attribute_rows,
+    benchmark_attributes,
+    plot_radar,
+    read_lasot_attributes,
+)
 from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.evaluation.got10k import Got10kScores, read_val_split, score_folder
 from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
@@ -36,6 +43,13 @@ def score_command(
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
                                                     "folder, instead of failing.")] = False,
     sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
+    attributes: Annotated[bool, typer.Option(help="Also print AUC / P / P-Norm per attribute subset (the "
+                                                  "benchmark's, or LaSOT's 14 with --lasot-attributes).")] = False,
+    lasot_attributes: Annotated[Path | None, typer.Option(help="LaSOT's attribute folder (annos/att, one "
+                                                               "<sequence>.txt of 14 flags each) for --attributes "
+                                                               "and --radar.")] = None,
+    radar: Annotated[Path | None, typer.Option(help="Write the per-attribute AUC and P-Norm radar charts, one "
+                                                    "polygon per result folder (.png, .pdf or .svg).")] = None,
 ) -> None:
     """Score each RESULTS folder against the ground truth under ROOT: AUC, precision@20px, normalised precision@0.20.
 
@@ -51,6 +65,8 @@ def score_command(
             out_file(plot, _PLOT_SUFFIXES, "--plot")
         if csv_out is not None:
             out_file(csv_out, (".csv",), "--csv")
+        if radar is not None:
+            out_file(radar, _PLOT_SUFFIXES, "--radar")
         if table_format is not None and table_format not in TABLE_FORMATS:
             raise UohtError(f"--table must be {' or '.join(TABLE_FORMATS)}, got {table_format!r}")
         if benchmark.lower() == "got10k-val":
@@ -58,6 +74,13 @@ def score_command(
             return
         bench = load_benchmark(benchmark)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
+        rows: list[AttributeRow] = []
+        if attributes or radar is not None or lasot_attributes is not None:
+            subsets = (benchmark_attributes(report) if lasot_attributes is None
+                       else read_lasot_attributes(lasot_attributes, report.scores[0].names))
+            rows = attribute_rows(report, subsets)
+        if radar is not None:
+            plot_radar(report, rows, radar)
     for warning in report.warnings:
         console.warn(warning)
     if report.skipped:
@@ -67,6 +90,8 @@ def score_command(
     else:
         for line in format_table(report, table_format).splitlines():  # one result line each (printed literally)
             console.result(line)
+    if attributes or lasot_attributes is not None:
+        console.show(_attribute_table(report, rows))
     if json_out is not None:
         json_out.write_text(json.dumps(report.to_json(), indent=1), encoding="utf-8")
         console.wrote(json_out, "scores (JSON)")
@@ -76,6 +101,8 @@ def score_command(
     if plot is not None:
         plot_curves(report, plot)
         console.wrote(plot, "success, precision and normalised-precision plots")
+    if radar is not None:
+        console.wrote(radar, "per-attribute AUC and P-Norm radar charts")
 
 
 def _table(report: ScoreReport) -> Table:
@@ -92,6 +119,18 @@ def _table(report: ScoreReport) -> Table:
             grid.add_row(subset if k == 0 else "", label, str(len(part.names)), f"{summary['auc']:.2f}",
                          f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
                          end_section=k == len(parts) - 1)
+    return grid
+
+
+def _attribute_table(report: ScoreReport, rows: list[AttributeRow]) -> Table:
+    """One row per attribute and result folder, AUC, P@20 and nP@0.2 as columns (the papers' order)."""
+    grid = table(f"{report.benchmark.name}: per attribute (%)", ("attribute", "run", "seqs", "AUC", "P@20",
+                                                                   "nP@0.2"), ("attribute", "run"))
+    for row in rows:
+        for k, (label, values) in enumerate(zip(report.labels, row.values, strict=True)):
+            grid.add_row(row.attribute if k == 0 else "", label, str(row.count), f"{values['auc']:.2f}",
+                         f"{values['precision']:.2f}", f"{values['norm_precision']:.2f}",
+                         end_section=k == len(row.values) - 1)
     return grid
 
 

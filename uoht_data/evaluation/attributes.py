@@ -1,0 +1,130 @@
+"""Per-attribute analysis: AUC / P / P-Norm per attribute subset, and the radar charts of the UOSTrack paper's Fig. 12.
+
+Attribute subsets:
+- UTB180 and UOT100 take theirs from the package data (`Benchmark.subsets`: UTB180's similar / other and SV, OV,
+  PFO, DA, LR, FM, MB; UOT100's similar / other), every subset but "all";
+- LaSOT's 14 attributes come from the attribute files the LaSOT evaluation toolkit ships (`annos/att/<seq>.txt`:
+  one line of 14 comma-separated 0/1 flags in the order of `LASOT_ATTRIBUTES`), read by `read_lasot_attributes`.
+
+Radar charts (Fig. 12): one axis per attribute, one polygon per result folder; each axis runs from the smallest to
+the largest value the runs reach on it (so the differences between runs show at any level) and is labelled
+`name (min, max)`. Where all runs tie, the axis is widened by one point either side.
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from uoht_data.errors import BenchmarkError
+from uoht_data.evaluation.score import ScoreReport
+
+if TYPE_CHECKING:  # matplotlib is imported only when a chart is asked for
+    from matplotlib.figure import Figure
+
+# LaSOT's attribute order in annos/att/<seq>.txt (LaSOT paper, Table 2).
+LASOT_ATTRIBUTES = ("IV", "POC", "DEF", "MB", "CM", "ROT", "BC", "VC", "SV", "FOC", "FM", "OV", "LR", "ARC")
+RADAR_METRICS = (("auc", "AUC"), ("norm_precision", "P-Norm"))  # the two charts of Fig. 12
+_TIE_MARGIN = 1.0  # percent either side of an axis where every run has the same value
+
+
+def benchmark_attributes(report: ScoreReport) -> dict[str, tuple[str, ...]]:
+    """The attribute subsets a benchmark carries (every subset but "all"), in its order."""
+    return {name: members for name, members in report.benchmark.subsets.items() if name != "all"}
+
+
+def read_lasot_attributes(folder: str | Path, names: list[str] | tuple[str, ...]) -> dict[str, tuple[str, ...]]:
+    """LaSOT's 14 attribute subsets of `names`, from `<folder>/<seq>.txt`; a missing or malformed file is a
+    BenchmarkError naming it."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise BenchmarkError("LaSOT attribute folder is missing (expected annos/att with <sequence>.txt)", folder)
+    flags = np.zeros((len(names), len(LASOT_ATTRIBUTES)), dtype=bool)
+    for row, name in enumerate(names):
+        path = folder / f"{name}.txt"
+        try:
+            values = path.read_text(encoding="utf-8").replace(",", " ").split()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise BenchmarkError(f"cannot read the attribute file of sequence {name}: {exc}", path) from None
+        if len(values) != len(LASOT_ATTRIBUTES) or any(v not in ("0", "1") for v in values):
+            raise BenchmarkError(f"expected {len(LASOT_ATTRIBUTES)} flags 0/1 ({' '.join(LASOT_ATTRIBUTES)}), "
+                                 f"found {' '.join(values[:20])!r}", path, 1)
+        flags[row] = [v == "1" for v in values]
+    return {attr: tuple(n for n, hit in zip(names, flags[:, k], strict=True) if hit)
+            for k, attr in enumerate(LASOT_ATTRIBUTES)}
+
+
+@dataclass(frozen=True)
+class AttributeRow:
+    """One attribute subset: how many scored sequences it has and each run's summary (percent)."""
+
+    attribute: str
+    count: int
+    values: tuple[dict[str, float], ...]  # per run: auc, precision, norm_precision
+
+
+def attribute_rows(report: ScoreReport, attributes: dict[str, tuple[str, ...]]) -> list[AttributeRow]:
+    """AUC / P / P-Norm of every run on every attribute subset that has a scored sequence."""
+    rows = []
+    for attribute, members in attributes.items():
+        parts = [scores.subset(members) for scores in report.scores]
+        if parts[0].names:
+            rows.append(AttributeRow(attribute, len(parts[0].names), tuple(p.summary() for p in parts)))
+    if not rows:
+        raise BenchmarkError(f"no attribute subset of {report.benchmark.name} holds a scored sequence")
+    return rows
+
+
+def axis_ranges(rows: list[AttributeRow], metric: str) -> list[tuple[float, float]]:
+    """(min, max) over the runs of `metric` on each attribute: the axis labels of the radar."""
+    return [(min(v[metric] for v in row.values), max(v[metric] for v in row.values)) for row in rows]
+
+
+def radar_figure(report: ScoreReport, rows: list[AttributeRow]) -> "Figure":
+    """The AUC and P-Norm radar charts side by side, one polygon per run, axes labelled `name (min, max)`."""
+    from matplotlib.figure import Figure
+
+    if len(rows) < 3:
+        raise BenchmarkError(f"a radar chart needs 3 or more attribute subsets, {report.benchmark.name} has "
+                             f"{len(rows)}")
+    figure = Figure(figsize=(6.0 * len(RADAR_METRICS), 6.0))
+    angles = np.linspace(0.0, 2.0 * np.pi, len(rows), endpoint=False)
+    closed = np.append(angles, angles[0])
+    for k, (metric, title) in enumerate(RADAR_METRICS):
+        axes = figure.add_subplot(1, len(RADAR_METRICS), k + 1, projection="polar")
+        ranges = axis_ranges(rows, metric)
+        for run, label in enumerate(report.labels):
+            radius = [_scaled(row.values[run][metric], low, high) for row, (low, high) in zip(rows, ranges,
+                                                                                                strict=True)]
+            radius.append(radius[0])
+            axes.plot(closed, radius, linewidth=1.5, label=label)
+            axes.fill(closed, radius, alpha=0.1)
+        axes.set_xticks(angles)
+        axes.set_xticklabels([f"{row.attribute} ({low:.1f}, {high:.1f})" for row, (low, high) in zip(rows, ranges,
+                                                                                                      strict=True)],
+                             fontsize=8)
+        axes.set_yticks([])
+        axes.set_ylim(0.0, 1.0)
+        axes.set_title(f"{report.benchmark.name}: {title}", pad=24)
+    figure.axes[0].legend(loc="upper right", bbox_to_anchor=(1.25, 1.15), fontsize=8)
+    figure.tight_layout()
+    return figure
+
+
+def _scaled(value: float, low: float, high: float) -> float:
+    """Where `value` sits on an axis from `low` (radius 0.2, so the smallest polygon keeps an area) to `high` (1)."""
+    if high - low < 1e-12:
+        low, high = low - _TIE_MARGIN, high + _TIE_MARGIN
+    return 0.2 + 0.8 * (value - low) / (high - low)
+
+
+def plot_radar(report: ScoreReport, rows: list[AttributeRow], path: str | Path) -> Path:
+    """Write the radar charts (.png, .pdf or .svg)."""
+    path = Path(path)
+    radar_figure(report, rows).savefig(path, dpi=120)
+    return path
+
+
+__all__ = ["LASOT_ATTRIBUTES", "RADAR_METRICS", "AttributeRow", "attribute_rows", "axis_ranges",
+           "benchmark_attributes", "plot_radar", "radar_figure", "read_lasot_attributes"]
