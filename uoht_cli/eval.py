@@ -7,7 +7,7 @@ import typer
 
 from uoht_cli.output import exit_codes, out_folder, output
 from uoht_data.errors import UohtError
-from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.source_benchmarks import open_benchmark
 from uoht_data.mbpp import PAPER_CANDIDATES, MBPPConfig
 
 RESULTS_MARKER = ".uoht-results"  # marks a results folder `uoht eval` wrote, so that a rerun may write into it
@@ -16,8 +16,9 @@ RENDER_MARKER = ".uoht-render"  # the same for a --render folder
 
 def eval_command(
     checkpoint: Annotated[Path, typer.Argument(help="A uoht checkpoint (written by training / save_checkpoint).")],
-    benchmark: Annotated[str, typer.Option(help="uot100, utb180, or a benchmark JSON file (e.g. a synthetic "
-                                                "benchmark's benchmark.json).")],
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, lasot, got10k-val, got10k-test, trackingnet-test "
+                                                "(read from ROOT by the dataset readers), or a benchmark JSON "
+                                                "file (e.g. a synthetic benchmark's benchmark.json).")],
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
     out: Annotated[Path, typer.Option(help="Results folder: <sequence>.txt per sequence and timing.json.")],
     mbpp: Annotated[bool, typer.Option(help="Motion-based post-processing on the raw score map's candidates "
@@ -62,7 +63,7 @@ def eval_command(
             console.info(f"{checkpoint}: {trained.origin}, no crop convention recorded: cropping as "
                          f"'{trained.name}' (set --crop-convention to change)")
         convention = crop_convention or trained.name
-        bench = load_benchmark(benchmark)
+        bench = open_benchmark(benchmark, root)
         wanted = bench.names() if names is None else names
         total = sum(bench.info(name).length for name in wanted)
         out_folder(out, RESULTS_MARKER, "the results (--out)")

@@ -16,16 +16,17 @@ from uoht_data.evaluation.attributes import (
     plot_radar,
     read_lasot_attributes,
 )
-from uoht_data.evaluation.benchmarks import load_benchmark
 from uoht_data.evaluation.got10k import Got10kScores, read_val_split, score_folder
 from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
 from uoht_data.evaluation.score import ScoreReport, result_labels, score_results
+from uoht_data.evaluation.source_benchmarks import open_benchmark
 
 _PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
 
 
 def score_command(
-    benchmark: Annotated[str, typer.Option(help="uot100, utb180, got10k-val (AO / SR with the got10k toolkit's "
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, lasot (the 280 test sequences, read from ROOT by "
+                                                "the LaSOT reader), got10k-val (AO / SR with the got10k toolkit's "
                                                 "protocol; ROOT holds val/), or a benchmark JSON file (e.g. a "
                                                 "synthetic benchmark's benchmark.json).")],
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
@@ -38,7 +39,8 @@ def score_command(
     table_format: Annotated[str | None, typer.Option("--table", help="Print the per-run summary (AUC, P, P-Norm per "
                                                                      "subset) as md or latex, for a paper, instead "
                                                                      "of the console table.")] = None,
-    exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size, instead of "
+    exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size (and, on LaSOT, "
+                                                       "frames flagged fully occluded or out of view), instead of "
                                                        "OSTrack's convention (they stay in).")] = False,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
                                                     "folder, instead of failing.")] = False,
@@ -72,7 +74,7 @@ def score_command(
         if benchmark.lower() == "got10k-val":
             _got10k_val(console, root, list(results), json_out, plot, csv_out, table_format, names)
             return
-        bench = load_benchmark(benchmark)
+        bench = open_benchmark(benchmark, root)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
         rows: list[AttributeRow] = []
         if attributes or radar is not None or lasot_attributes is not None:

@@ -12,12 +12,15 @@ only in similar, RedSeaReptile in other); UTB180's release lists (116 + 64 = 180
 
 import json
 import os
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.csv as pa_csv
 
 from uoht_data.errors import BenchmarkError
 
@@ -50,6 +53,7 @@ class SequenceInfo:
     anno: str  # ground-truth file, relative to the root
     ext: str  # image file extension, without the dot
     length: int  # number of frames the list announces (last - first + 1)
+    absent: tuple[str, ...] = ()  # 0/1 flag files (relative to the root) whose OR marks the target absent (LaSOT)
 
 
 @dataclass(frozen=True)
@@ -68,6 +72,7 @@ class Benchmark:
     name: str
     sequences: dict[str, SequenceInfo]  # in list order
     subsets: dict[str, tuple[str, ...]]  # "all" first, then "similar" / "other" and attributes when listed
+    first_box_only: bool = False  # test splits without public ground truth: the file holds the first box only
 
     def names(self, subset: str = "all") -> list[str]:
         """Sequence names of a subset, in list order."""
@@ -93,6 +98,17 @@ class Benchmark:
             raise BenchmarkError(f"sequence {name} of {self.name} is missing (no ground-truth file)", path)
         return read_boxes(path)
 
+    def absent(self, root: str | Path, name: str) -> np.ndarray | None:
+        """(n,) bool: frames whose target the dataset's flag files mark absent; None when it has no such files."""
+        info = self.info(name)
+        if not info.absent:
+            return None
+        flags = [read_flag_line(Path(root) / file) for file in info.absent]
+        if len({len(f) for f in flags}) > 1:
+            raise BenchmarkError(f"sequence {name}: flag files of different lengths "
+                                 f"({', '.join(str(len(f)) for f in flags)})", Path(root) / info.absent[0])
+        return np.logical_or.reduce(flags)
+
     def frames(self, root: str | Path, name: str) -> list[Path]:
         """Image paths of a sequence in integer order of their file names (whatever their zero padding)."""
         info = self.info(name)
@@ -102,6 +118,8 @@ class Benchmark:
         """Frames and ground truth of one sequence, checked to have one box per frame."""
         boxes = self.ground_truth(root, name)
         frames = self.frames(root, name)
+        if self.first_box_only and frames:  # the tracker needs the first box only; the rest is unknown (NaN)
+            boxes = np.concatenate([boxes[:1], np.full((len(frames) - 1, 4), np.nan)])
         if len(frames) != len(boxes):
             raise BenchmarkError(f"sequence {name}: {len(frames)} frames on disk for {len(boxes)} ground-truth boxes",
                                  Path(root) / self.info(name).frames_dir)
@@ -278,8 +296,15 @@ def read_boxes(path: Path, allow_empty: bool = False) -> np.ndarray:
     and so is an empty file unless `allow_empty`.
     """
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+        data = path.read_bytes()
+    except OSError as exc:
+        raise BenchmarkError(f"cannot read box file: {exc}", path) from exc
+    fast = _parse_clean(data)
+    if fast is not None:
+        return fast
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
         raise BenchmarkError(f"cannot read box file: {exc}", path) from exc
     rows = [line.split() for line in text.replace(",", " ").replace("\t", " ").rstrip().splitlines()]
     if not rows:
@@ -293,6 +318,78 @@ def read_boxes(path: Path, allow_empty: bool = False) -> np.ndarray:
         return np.array(rows, dtype=np.float64)
     except ValueError:
         return np.array([_parse_row(row, path, number) for number, row in enumerate(rows, start=1)])
+
+
+_SEPARATORS = re.compile(rb"[ \t,]+")
+_CSV_READ = pa_csv.ReadOptions(autogenerate_column_names=True, use_threads=False)
+_CSV_PARSE = pa_csv.ParseOptions(delimiter=",", quote_char=False)  # a quoted number stays an error
+_CSV_CONVERT = pa_csv.ConvertOptions(column_types={f"f{i}": pa.float64() for i in range(4)})
+
+
+def _clean_body(data: bytes) -> bytes | None:
+    """A box file as `a,b,c,d` lines without trailing newline, or None when it is not plainly that (empty, leading
+    or doubled separators, blank lines inside): such files go the line-by-line way of `read_boxes`."""
+    if b"\r" in data:
+        data = data.replace(b"\r", b"")
+    if b" " in data or b"\t" in data:  # comma-only files (LaSOT's, uoht eval's) skip the substitution
+        data = _SEPARATORS.sub(b",", data)
+    body = data.rstrip(b",\n")
+    if not body or body.startswith(b",") or b"\n," in body or b",\n" in body or b"\n\n" in body:
+        return None
+    return body
+
+
+def _parse_csv(bodies: list[bytes]) -> list[np.ndarray] | None:
+    """Clean bodies parsed in one pyarrow pass (per-call overhead dominates for many small files), split back into
+    files; None when a line is not four numbers (the caller then reads file by file, to name the line)."""
+    rows = [body.count(b"\n") + 1 for body in bodies]
+    try:
+        table = pa_csv.read_csv(pa.py_buffer(b"\n".join(bodies)), _CSV_READ, _CSV_PARSE, _CSV_CONVERT)
+    except (pa.ArrowInvalid, pa.ArrowTypeError):
+        return None
+    if table.num_columns != 4 or table.num_rows != sum(rows) or any(c.null_count for c in table.columns):
+        return None
+    boxes = np.stack([c.to_numpy() for c in table.columns], axis=1)
+    return np.split(boxes, np.cumsum(rows)[:-1])
+
+
+def _parse_clean(data: bytes) -> np.ndarray | None:
+    """The boxes of one plainly formatted file (`_clean_body`), or None."""
+    body = _clean_body(data)
+    parsed = None if body is None else _parse_csv([body])
+    return None if parsed is None else parsed[0]
+
+
+def read_many_boxes(paths: list[Path], allow_empty: bool = False) -> list[np.ndarray]:
+    """`read_boxes` of many files, the plainly formatted ones parsed together (what scoring 280 LaSOT sequences
+    needs to stay well under a second); the others, and every file if one line is bad, go through `read_boxes`."""
+    bodies: list[bytes | None] = []
+    for path in paths:
+        try:
+            bodies.append(_clean_body(path.read_bytes()))
+        except OSError as exc:
+            raise BenchmarkError(f"cannot read box file: {exc}", path) from exc
+    clean = [k for k, body in enumerate(bodies) if body is not None]
+    parsed = _parse_csv([bodies[k] for k in clean]) if clean else []
+    if parsed is None:
+        return [read_boxes(path, allow_empty) for path in paths]
+    out: list[np.ndarray | None] = [None] * len(paths)
+    for k, boxes in zip(clean, parsed, strict=True):
+        out[k] = boxes
+    return [read_boxes(path, allow_empty) if boxes is None else boxes for path, boxes in zip(paths, out,
+                                                                                              strict=True)]
+
+
+def read_flag_line(path: Path) -> np.ndarray:
+    """(n,) bool of a file of 0/1 flags, comma- or line-separated (LaSOT's full_occlusion.txt, out_of_view.txt)."""
+    try:
+        values = path.read_text(encoding="utf-8").replace(",", " ").split()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise BenchmarkError(f"cannot read flag file: {exc}", path) from exc
+    bad = [v for v in values if v not in ("0", "1")]
+    if bad:
+        raise BenchmarkError(f"expected 0/1 flags, found {bad[0][:20]!r}", path)
+    return np.array(values) == "1"
 
 
 def _parse_row(row: list[str], path: Path, number: int) -> list[float]:

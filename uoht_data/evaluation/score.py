@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from uoht_data.errors import BenchmarkError
-from uoht_data.evaluation.benchmarks import Benchmark, read_boxes
+from uoht_data.evaluation.benchmarks import Benchmark, read_boxes, read_many_boxes
 
 SUCCESS_THRESHOLDS = np.arange(21) * 0.05  # OSTrack: 0..1 in steps of 0.05
 PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64)  # OSTrack: 0..50 px
@@ -113,8 +113,14 @@ def frame_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return overlap, centre, norm, valid
 
 
-def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclude_invalid: bool = False) -> Scores:
-    """Score raw predictions against ground truth, sequence by sequence (names = keys of `gts`, in order)."""
+def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclude_invalid: bool = False,
+                absent: dict[str, np.ndarray] | None = None) -> Scores:
+    """Score raw predictions against ground truth, sequence by sequence (names = keys of `gts`, in order).
+
+    `absent`: per-sequence (n,) bool of frames the dataset flags absent (LaSOT); with `exclude_invalid` they are
+    dropped like invalid frames. Without `exclude_invalid` they are ignored: OSTrack's default decides validity by
+    the box alone.
+    """
     names = tuple(gts)
     if not names:
         raise BenchmarkError("no sequence to score")
@@ -122,31 +128,53 @@ def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclud
     pred_all = np.concatenate([prepare_prediction(preds[n], gts[n]) for n in names])
     overlap, centre, norm, valid = frame_errors(pred_all, gt_all)
     lengths = np.array([len(gts[n]) for n in names])
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
     weight = valid if exclude_invalid else np.ones(len(gt_all), dtype=bool)
-    denominators = np.add.reduceat(weight.astype(np.int64), starts)
+    if exclude_invalid and absent:
+        weight = weight & ~np.concatenate([absent.get(n, np.zeros(len(gts[n]), bool)) for n in names])
+    sequence = np.repeat(np.arange(len(names)), lengths)
+    denominators = np.bincount(sequence, weights=weight, minlength=len(names))
     if (denominators == 0).any():
         empty = names[int(np.argmax(denominators == 0))]
         raise BenchmarkError(f"sequence {empty} has no valid ground-truth frame to score")
 
-    def rates(hits: np.ndarray) -> np.ndarray:
-        return np.add.reduceat((hits & weight[:, None]).astype(np.int64), starts, axis=0) / denominators[:, None]
+    def histogram(index: np.ndarray, bins: int) -> np.ndarray:
+        """(S, bins) weighted counts of each frame's threshold index, per sequence."""
+        flat = np.bincount(sequence * bins + index, weights=weight, minlength=len(names) * bins)
+        return flat.reshape(len(names), bins)
 
-    return Scores(names, rates(overlap[:, None] > SUCCESS_THRESHOLDS[None, :]),
-                  rates(centre[:, None] <= PRECISION_THRESHOLDS[None, :]),
-                  rates(norm[:, None] <= NORM_PRECISION_THRESHOLDS[None, :]))
+    # One threshold index per frame instead of a (frames x thresholds) comparison: IoU > t holds for the
+    # thresholds before searchsorted(t, IoU, "left"); error <= t for those from searchsorted(t, error, "left") on.
+    t = len(SUCCESS_THRESHOLDS)
+    above = histogram(np.searchsorted(SUCCESS_THRESHOLDS, overlap, "left"), t + 1)
+    success = np.cumsum(above[:, ::-1], axis=1)[:, ::-1][:, 1:]  # success[j] = frames with index > j
+    p = len(PRECISION_THRESHOLDS)
+    precision = np.cumsum(histogram(np.searchsorted(PRECISION_THRESHOLDS, centre, "left"), p + 1), axis=1)[:, :p]
+    q = len(NORM_PRECISION_THRESHOLDS)
+    norm_precision = np.cumsum(histogram(np.searchsorted(NORM_PRECISION_THRESHOLDS, norm, "left"), q + 1),
+                               axis=1)[:, :q]
+    scale = denominators[:, None]
+    return Scores(names, success / scale, precision / scale, norm_precision / scale)
 
 
 def read_result(path: Path) -> np.ndarray:
     """A tracker's `<sequence>.txt` (x,y,w,h per line; empty = no box, padded like a short file); NaN, infinite or
     negative values are errors naming the line."""
-    boxes = read_boxes(path, allow_empty=True)
+    return _checked_result(read_boxes(path, allow_empty=True), path)
+
+
+def _checked_result(boxes: np.ndarray, path: Path) -> np.ndarray:
     bad = ~np.isfinite(boxes).all(axis=1) | (boxes[:, 2:] < 0.0).any(axis=1)
     if bad.any():
         line = int(np.argmax(bad))
         raise BenchmarkError(f"invalid predicted box {boxes[line].tolist()} (NaN, infinite or negative size)",
                              path, line + 1)
     return boxes
+
+
+def read_results(paths: list[Path]) -> list[np.ndarray]:
+    """`read_result` of many files, parsed together (`read_many_boxes`)."""
+    return [_checked_result(boxes, path) for boxes, path in zip(read_many_boxes(paths, allow_empty=True), paths,
+                                                                 strict=True)]
 
 
 @dataclass(frozen=True)
@@ -178,6 +206,9 @@ def score_results(benchmark: Benchmark, root: str | Path, results: list[str | Pa
     All folders are scored on the same sequences. A sequence missing from the root or from any folder is a
     BenchmarkError naming it, unless `skip_missing` leaves it out of every folder.
     """
+    if benchmark.first_box_only:
+        raise BenchmarkError(f"{benchmark.name} has no public ground truth to score against; write the server's zip "
+                             "with `uoht pack-submission`")
     root = Path(root)
     folders = [Path(r) for r in results]
     wanted = benchmark.names() if names is None else [benchmark.info(n).name for n in names]
@@ -196,13 +227,21 @@ def score_results(benchmark: Benchmark, root: str | Path, results: list[str | Pa
             raise BenchmarkError(f"{missing[0][1]} (use --skip-missing to go on)", missing[0][0])
     if not scored:
         raise BenchmarkError(f"no sequence of {benchmark.name} to score under {root}")
-    gts = {name: benchmark.ground_truth(root, name) for name in scored}
+    gts = dict(zip(scored, read_many_boxes([root / benchmark.info(name).anno for name in scored]), strict=True))
+    absent: dict[str, np.ndarray] = {}
+    for name in scored if exclude_invalid else ():
+        flags = benchmark.absent(root, name)
+        if flags is not None:
+            if len(flags) != len(gts[name]):
+                raise BenchmarkError(f"sequence {name}: {len(flags)} absence flags for {len(gts[name])} boxes",
+                                     root / benchmark.info(name).absent[0])
+            absent[name] = flags
     warnings: list[str] = []
     all_scores: list[Scores] = []
     for folder in folders:
-        preds = {name: read_result(folder / f"{name}.txt") for name in scored}
+        preds = dict(zip(scored, read_results([folder / f"{name}.txt" for name in scored]), strict=True))
         warnings += [f"{folder / f'{name}.txt'}: {len(preds[name])} boxes for {len(gts[name])} frames "
                      f"({'cut' if len(preds[name]) > len(gts[name]) else 'padded with zero boxes'})"
                      for name in scored if len(preds[name]) != len(gts[name])]
-        all_scores.append(score_boxes(preds, gts, exclude_invalid))
+        all_scores.append(score_boxes(preds, gts, exclude_invalid, absent))
     return ScoreReport(benchmark, result_labels(folders), tuple(all_scores), tuple(skipped), tuple(warnings))

@@ -7,8 +7,9 @@ The evaluation servers take a zip of result files in a fixed layout:
 - TrackingNet test (eval.ai): `<seq>.txt` at the top of the zip, one `x,y,w,h` line per frame, for every sequence
   of `TEST/anno/`.
 
-Frame counts come from the dataset's own layout under its root: GOT-10k `test/<seq>/00000001.jpg...` (names from
-`test/list.txt`, read by the GOT-10k source reader's `read_list`), TrackingNet `TEST/frames/<seq>/0.jpg...`. Results
+Frame counts come from the dataset's own layout under its root, read as `uoht eval` reads it
+(`source_benchmarks`): GOT-10k `test/<seq>/00000001.jpg...` (names from `test/list.txt`, by the GOT-10k source
+reader's `read_list`), TrackingNet `TEST/frames/<seq>/0.jpg...` (names from `TEST/anno/`). Results
 are `uoht eval`'s flat `<seq>.txt` (or, for GOT-10k, already `<seq>/<seq>_001.txt`); GOT-10k times come from a
 `<seq>_time.txt` beside them, else from the per-sequence seconds of `timing.json` (spread evenly over the frames).
 A missing sequence, a wrong line count or a malformed line is a BenchmarkError naming the file and what is wrong;
@@ -23,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from uoht_data.errors import BenchmarkError
-from uoht_data.evaluation.benchmarks import list_frames, read_boxes
-from uoht_data.sources.got10k import read_list
+from uoht_data.evaluation.benchmarks import read_boxes
+from uoht_data.evaluation.source_benchmarks import open_benchmark
 
 SUBMISSION_BENCHMARKS = ("got10k-test", "trackingnet-test")
 TIMING_FILE = "timing.json"  # what `uoht eval` writes (uoht_data.evaluation.results, which needs torch)
@@ -39,40 +40,21 @@ class SplitSequence:
     frames: int
 
 
-def got10k_test_sequences(root: str | Path) -> list[SplitSequence]:
-    """The sequences of `<root>/test/list.txt` with their image counts; a listed folder without images is an
-    error naming it."""
-    folder = Path(root) / "test"
-    names = [n for n in read_list(folder / "list.txt") if n]
-    return [SplitSequence(name, _count_frames(folder / name, name)) for name in names]
-
-
-def trackingnet_test_sequences(root: str | Path) -> list[SplitSequence]:
-    """The sequences of `<root>/TEST/anno/*.txt` with the image counts of `TEST/frames/<seq>/`."""
-    anno = Path(root) / "TEST" / "anno"
-    if not anno.is_dir():
-        raise BenchmarkError("no TEST/anno folder under the TrackingNet root", anno)
-    names = sorted(p.stem for p in anno.iterdir() if p.suffix == ".txt" and p.is_file())
-    if not names:
-        raise BenchmarkError("no <sequence>.txt in TrackingNet's TEST/anno", anno)
-    return [SplitSequence(name, _count_frames(Path(root) / "TEST" / "frames" / name, name)) for name in names]
-
-
-def _count_frames(folder: Path, name: str) -> int:
-    frames = list_frames(folder, "jpg")
-    if not frames:
-        raise BenchmarkError(f"sequence {name} has no .jpg frame", folder)
-    return len(frames)
-
-
 def split_sequences(benchmark: str, root: str | Path) -> list[SplitSequence]:
-    """The test sequences of `got10k-test` or `trackingnet-test` under the dataset root."""
-    if benchmark == "got10k-test":
-        return got10k_test_sequences(root)
-    if benchmark == "trackingnet-test":
-        return trackingnet_test_sequences(root)
-    raise BenchmarkError(f"no submission layout for benchmark {benchmark!r} (expected "
-                         f"{' or '.join(SUBMISSION_BENCHMARKS)})")
+    """The test sequences of `got10k-test` or `trackingnet-test` under the dataset root, with their frame counts
+    (read as `uoht eval` reads them, `uoht_data.evaluation.source_benchmarks`); a sequence without frames is an
+    error naming its folder."""
+    if benchmark not in SUBMISSION_BENCHMARKS:
+        raise BenchmarkError(f"no submission layout for benchmark {benchmark!r} (expected "
+                             f"{' or '.join(SUBMISSION_BENCHMARKS)})")
+    bench = open_benchmark(benchmark, root)
+    out = []
+    for name in bench.names():
+        info = bench.info(name)
+        if info.length == 0:
+            raise BenchmarkError(f"sequence {name} has no .jpg frame", Path(root) / info.frames_dir)
+        out.append(SplitSequence(name, info.length))
+    return out
 
 
 def _result_file(results: Path, name: str, nested: bool) -> Path:
@@ -159,5 +141,4 @@ def pack_submission(benchmark: str, root: str | Path, results: str | Path, out: 
     return len({name.split("/")[0].removesuffix(".txt") for name in entries})
 
 
-__all__ = ["SUBMISSION_BENCHMARKS", "SplitSequence", "got10k_test_sequences", "pack_submission", "submission_entries",
-           "split_sequences", "trackingnet_test_sequences"]
+__all__ = ["SUBMISSION_BENCHMARKS", "SplitSequence", "pack_submission", "split_sequences", "submission_entries"]
