@@ -327,16 +327,16 @@ _CSV_CONVERT = pa_csv.ConvertOptions(column_types={f"f{i}": pa.float64() for i i
 
 
 def _clean_body(data: bytes) -> bytes | None:
-    """A box file as `a,b,c,d` lines without trailing newline, or None when it is not plainly that (empty, leading
-    or doubled separators, blank lines inside): such files go the line-by-line way of `read_boxes`."""
+    """A box file with its separators as single commas and no trailing newline, for `_parse_csv`; None when empty
+    (such files go the line-by-line way of `read_boxes`)."""
     if b"\r" in data:
         data = data.replace(b"\r", b"")
     if b" " in data or b"\t" in data:  # comma-only files (LaSOT's, uoht eval's) skip the substitution
-        data = _SEPARATORS.sub(b",", data)
+        data = _SEPARATORS.sub(b",", data).replace(b"\n,", b"\n").lstrip(b",")  # UTB180's leading spaces
     body = data.rstrip(b",\n")
-    if not body or body.startswith(b",") or b"\n," in body or b",\n" in body or b"\n\n" in body:
-        return None
-    return body
+    # Leading or doubled separators make a line of 5 fields and blank lines inside change the row count: both
+    # fail `_parse_csv`'s checks, so they need no scan here.
+    return body or None
 
 
 def _parse_csv(bodies: list[bytes]) -> list[np.ndarray] | None:
