@@ -27,6 +27,7 @@ SUCCESS_THRESHOLDS = np.arange(21) * 0.05  # OSTrack: 0..1 in steps of 0.05
 PRECISION_THRESHOLDS = np.arange(51, dtype=np.float64)  # OSTrack: 0..50 px
 NORM_PRECISION_THRESHOLDS = np.arange(51) / 100.0  # OSTrack: 0..0.50 in steps of 0.01
 PRECISION_INDEX = 20  # reported at 20 px
+_CHUNK = 1 << 16  # frames per vectorised pass of `score_boxes`
 NORM_PRECISION_INDEX = 20  # reported at 0.20
 
 
@@ -105,8 +106,12 @@ def frame_errors(pred: np.ndarray, gt: np.ndarray) -> tuple[np.ndarray, np.ndarr
         overlap = inter / (pred[:, 2] * pred[:, 3] + gt[:, 2] * gt[:, 3] - inter)
         pred_centre = pred[:, :2] + 0.5 * (pred[:, 2:] - 1.0)
         gt_centre = gt[:, :2] + 0.5 * (gt[:, 2:] - 1.0)
-        centre = np.sqrt(((pred_centre - gt_centre) ** 2).sum(axis=1))
-        norm = np.sqrt(((pred_centre / gt[:, 2:] - gt_centre / gt[:, 2:]) ** 2).sum(axis=1))
+        # dx * dx + dy * dy is the same float64 sum as OSTrack's ((a - b) ** 2).sum(1) over two columns, without
+        # numpy's slow reduction over an axis of length 2.
+        offset = (pred_centre - gt_centre) ** 2
+        centre = np.sqrt(offset[:, 0] + offset[:, 1])
+        scaled = (pred_centre / gt[:, 2:] - gt_centre / gt[:, 2:]) ** 2
+        norm = np.sqrt(scaled[:, 0] + scaled[:, 1])
     overlap[~valid] = -1.0
     centre[~valid] = np.inf
     norm[~valid] = -1.0
@@ -126,7 +131,17 @@ def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclud
         raise BenchmarkError("no sequence to score")
     gt_all = np.concatenate([gts[n] for n in names])
     pred_all = np.concatenate([prepare_prediction(preds[n], gts[n]) for n in names])
-    overlap, centre, norm, valid = frame_errors(pred_all, gt_all)
+    # One threshold index per frame instead of a (frames x thresholds) comparison: IoU > t holds for the
+    # thresholds before searchsorted(t, IoU, "left"); error <= t for those from searchsorted(t, error, "left") on.
+    # Computed in chunks that stay in cache (fresh 685k-frame temporaries cost more in page faults than in maths).
+    grids = (SUCCESS_THRESHOLDS, PRECISION_THRESHOLDS, NORM_PRECISION_THRESHOLDS)
+    index = np.empty((len(grids), len(gt_all)), dtype=np.int16)
+    valid = np.empty(len(gt_all), dtype=bool)
+    for start in range(0, len(gt_all), _CHUNK):
+        part = slice(start, start + _CHUNK)
+        *errors, valid[part] = frame_errors(pred_all[part], gt_all[part])
+        for row, (grid, error) in enumerate(zip(grids, errors, strict=True)):
+            index[row, part] = np.searchsorted(grid, error, "left")
     lengths = np.array([len(gts[n]) for n in names])
     weight = valid if exclude_invalid else np.ones(len(gt_all), dtype=bool)
     if exclude_invalid and absent:
@@ -142,16 +157,10 @@ def score_boxes(preds: dict[str, np.ndarray], gts: dict[str, np.ndarray], exclud
         flat = np.bincount(sequence * bins + index, weights=weight, minlength=len(names) * bins)
         return flat.reshape(len(names), bins)
 
-    # One threshold index per frame instead of a (frames x thresholds) comparison: IoU > t holds for the
-    # thresholds before searchsorted(t, IoU, "left"); error <= t for those from searchsorted(t, error, "left") on.
-    t = len(SUCCESS_THRESHOLDS)
-    above = histogram(np.searchsorted(SUCCESS_THRESHOLDS, overlap, "left"), t + 1)
-    success = np.cumsum(above[:, ::-1], axis=1)[:, ::-1][:, 1:]  # success[j] = frames with index > j
-    p = len(PRECISION_THRESHOLDS)
-    precision = np.cumsum(histogram(np.searchsorted(PRECISION_THRESHOLDS, centre, "left"), p + 1), axis=1)[:, :p]
-    q = len(NORM_PRECISION_THRESHOLDS)
-    norm_precision = np.cumsum(histogram(np.searchsorted(NORM_PRECISION_THRESHOLDS, norm, "left"), q + 1),
-                               axis=1)[:, :q]
+    t, p, q = (len(grid) for grid in grids)
+    success = np.cumsum(histogram(index[0], t + 1)[:, ::-1], axis=1)[:, ::-1][:, 1:]  # frames with index > j
+    precision = np.cumsum(histogram(index[1], p + 1), axis=1)[:, :p]
+    norm_precision = np.cumsum(histogram(index[2], q + 1), axis=1)[:, :q]
     scale = denominators[:, None]
     return Scores(names, success / scale, precision / scale, norm_precision / scale)
 
