@@ -242,3 +242,27 @@ def test_score_table_reads_at_80_columns_with_similar_folder_names(tmp_path: Pat
     for label in ("uot100-dbpp", "uot100-mbpp"):
         row = next(line for line in lines if f" {label} " in line)  # the first subset is "all"
         assert f"{expected[label]['auc']:.2f}" in row and f"{expected[label]['precision']:.2f}" in row
+
+
+def test_bulk_reading_matches_file_by_file_and_names_the_bad_file(tmp_path: Path) -> None:
+    from uoht_data.evaluation.benchmarks import read_boxes, read_many_boxes
+
+    texts = ["1,2,3,4\n5,6,7,8\n", "1\t2\t3\t4\r\n5\t6\t7\t8\r\n\n\n", "  1 2  3 4\n 5 6 7 8", "1, 2, 3, 4\n",
+             "1.5e1,2,3,4\n-5,6,7,8\n9,10,11,12"]
+    paths = []
+    for k, text in enumerate(texts):
+        paths.append(tmp_path / f"{k}.txt")
+        paths[-1].write_text(text, newline="")
+    bulk = read_many_boxes(paths)
+    for path, boxes in zip(paths, bulk, strict=True):
+        np.testing.assert_array_equal(boxes, read_boxes(path))
+    np.testing.assert_array_equal(bulk[4], [[15, 2, 3, 4], [-5, 6, 7, 8], [9, 10, 11, 12]])
+    (tmp_path / "3.txt").write_text("1,2,3,4\n1,2,3\n")
+    with pytest.raises(BenchmarkError, match=r"3.txt:2: expected 4 numbers"):
+        read_many_boxes(paths)
+    (tmp_path / "3.txt").write_text("1,2,3,4\n\n1,2,3,4\n")  # a blank line inside is an error, not skipped
+    with pytest.raises(BenchmarkError, match=r"3.txt:2: expected 4 numbers x,y,w,h, found 0"):
+        read_many_boxes(paths)
+    (tmp_path / "3.txt").write_text('1,2,3,4\n"1",2,3,x\n')
+    with pytest.raises(BenchmarkError, match=r"3.txt:2: not a number"):
+        read_many_boxes(paths)
