@@ -7,18 +7,28 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from uoht_cli.output import exit_codes, out_file, output, table
+from uoht_cli.output import Output, exit_codes, out_file, output, table
 from uoht_data.errors import UohtError
-from uoht_data.evaluation.benchmarks import load_benchmark
+from uoht_data.evaluation.attributes import (
+    AttributeRow,
+    attribute_rows,
+    benchmark_attributes,
+    plot_radar,
+    read_lasot_attributes,
+)
+from uoht_data.evaluation.got10k import Got10kScores, read_val_split, score_folder
 from uoht_data.evaluation.report import TABLE_FORMATS, format_table, plot_curves, write_csv
-from uoht_data.evaluation.score import ScoreReport, score_results
+from uoht_data.evaluation.score import ScoreReport, result_labels, score_results
+from uoht_data.evaluation.source_benchmarks import open_benchmark
 
 _PLOT_SUFFIXES = (".png", ".pdf", ".svg")  # what matplotlib writes without extra backends
 
 
 def score_command(
-    benchmark: Annotated[str, typer.Option(help="uot100, utb180, or a benchmark JSON file (e.g. a synthetic "
-                                                "benchmark's benchmark.json).")],
+    benchmark: Annotated[str, typer.Option(help="uot100, utb180, lasot (the 280 test sequences, read from ROOT by "
+                                                "the LaSOT reader), got10k-val (AO / SR with the got10k toolkit's "
+                                                "protocol; ROOT holds val/), or a benchmark JSON file (e.g. a "
+                                                "synthetic benchmark's benchmark.json).")],
     root: Annotated[Path, typer.Option(help="Benchmark root (holding the sequence folders).")],
     results: Annotated[list[Path], typer.Option(help="Folder of <sequence>.txt results; repeat to compare several.")],
     json_out: Annotated[Path | None, typer.Option("--json", help="Write the scores as JSON here.")] = None,
@@ -29,11 +39,19 @@ def score_command(
     table_format: Annotated[str | None, typer.Option("--table", help="Print the per-run summary (AUC, P, P-Norm per "
                                                                      "subset) as md or latex, for a paper, instead "
                                                                      "of the console table.")] = None,
-    exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size, instead of "
+    exclude_invalid: Annotated[bool, typer.Option(help="Drop frames whose ground truth has no size (and, on LaSOT, "
+                                                       "frames flagged fully occluded or out of view), instead of "
                                                        "OSTrack's convention (they stay in).")] = False,
     skip_missing: Annotated[bool, typer.Option(help="Leave out sequences missing from the root or from any result "
                                                     "folder, instead of failing.")] = False,
     sequences: Annotated[str | None, typer.Option(help="Comma-separated sequence names (default all).")] = None,
+    attributes: Annotated[bool, typer.Option(help="Also print AUC / P / P-Norm per attribute subset (the "
+                                                  "benchmark's, or LaSOT's 14 with --lasot-attributes).")] = False,
+    lasot_attributes: Annotated[Path | None, typer.Option(help="LaSOT's attribute folder (annos/att, one "
+                                                               "<sequence>.txt of 14 flags each) for --attributes "
+                                                               "and --radar.")] = None,
+    radar: Annotated[Path | None, typer.Option(help="Write the per-attribute AUC and P-Norm radar charts, one "
+                                                    "polygon per result folder (.png, .pdf or .svg).")] = None,
 ) -> None:
     """Score each RESULTS folder against the ground truth under ROOT: AUC, precision@20px, normalised precision@0.20.
 
@@ -49,10 +67,22 @@ def score_command(
             out_file(plot, _PLOT_SUFFIXES, "--plot")
         if csv_out is not None:
             out_file(csv_out, (".csv",), "--csv")
+        if radar is not None:
+            out_file(radar, _PLOT_SUFFIXES, "--radar")
         if table_format is not None and table_format not in TABLE_FORMATS:
             raise UohtError(f"--table must be {' or '.join(TABLE_FORMATS)}, got {table_format!r}")
-        bench = load_benchmark(benchmark)
+        if benchmark.lower() == "got10k-val":
+            _got10k_val(console, root, list(results), json_out, plot, csv_out, table_format, names)
+            return
+        bench = open_benchmark(benchmark, root)
         report = score_results(bench, root, list(results), names, exclude_invalid, skip_missing)
+        rows: list[AttributeRow] = []
+        if attributes or radar is not None or lasot_attributes is not None:
+            subsets = (benchmark_attributes(report) if lasot_attributes is None
+                       else read_lasot_attributes(lasot_attributes, report.scores[0].names))
+            rows = attribute_rows(report, subsets)
+        if radar is not None:
+            plot_radar(report, rows, radar)
     for warning in report.warnings:
         console.warn(warning)
     if report.skipped:
@@ -62,6 +92,8 @@ def score_command(
     else:
         for line in format_table(report, table_format).splitlines():  # one result line each (printed literally)
             console.result(line)
+    if attributes or lasot_attributes is not None:
+        console.show(_attribute_table(report, rows))
     if json_out is not None:
         json_out.write_text(json.dumps(report.to_json(), indent=1), encoding="utf-8")
         console.wrote(json_out, "scores (JSON)")
@@ -71,6 +103,8 @@ def score_command(
     if plot is not None:
         plot_curves(report, plot)
         console.wrote(plot, "success, precision and normalised-precision plots")
+    if radar is not None:
+        console.wrote(radar, "per-attribute AUC and P-Norm radar charts")
 
 
 def _table(report: ScoreReport) -> Table:
@@ -88,3 +122,44 @@ def _table(report: ScoreReport) -> Table:
                          f"{summary['norm_precision']:.2f}", f"{summary['precision']:.2f}",
                          end_section=k == len(parts) - 1)
     return grid
+
+
+def _attribute_table(report: ScoreReport, rows: list[AttributeRow]) -> Table:
+    """One row per attribute and result folder, AUC, P@20 and nP@0.2 as columns (the papers' order)."""
+    grid = table(f"{report.benchmark.name}: per attribute (%)", ("attribute", "run", "seqs", "AUC", "P@20",
+                                                                   "nP@0.2"), ("attribute", "run"))
+    for row in rows:
+        for k, (label, values) in enumerate(zip(report.labels, row.values, strict=True)):
+            grid.add_row(row.attribute if k == 0 else "", label, str(row.count), f"{values['auc']:.2f}",
+                         f"{values['precision']:.2f}", f"{values['norm_precision']:.2f}",
+                         end_section=k == len(row.values) - 1)
+    return grid
+
+
+def _got10k_val(console: Output, root: Path, results: list[Path], json_out: Path | None, plot: Path | None,
+                csv_out: Path | None, table_format: str | None, names: list[str] | None) -> None:
+    """GOT-10k val: AO, SR@0.5 and SR@0.75 of each result folder (`uoht_data.evaluation.got10k`)."""
+    for given, option in ((plot, "--plot"), (csv_out, "--csv"), (table_format, "--table")):
+        if given is not None:
+            raise UohtError(f"{option} is not available for got10k-val (it reports AO and SR only)")
+    sequences = read_val_split(root)
+    if names is not None:
+        known = {s.name for s in sequences}
+        unknown = [n for n in names if n not in known]
+        if unknown:
+            raise UohtError(f"got10k-val has no sequence {unknown[0]!r}", root / "val" / "list.txt")
+        sequences = [s for s in sequences if s.name in set(names)]
+    labels = result_labels(results)
+    scores: list[Got10kScores] = [score_folder(sequences, folder) for folder in results]
+    grid = table("got10k-val: GOT-10k toolkit protocol (%)", ("run", "seqs", "frames", "AO", "SR@0.5", "SR@0.75"),
+                 ("run",))
+    for label, part in zip(labels, scores, strict=True):
+        summary = part.summary()
+        grid.add_row(label, str(len(part.names)), str(sum(len(i) for i in part.ious)), f"{summary['ao']:.2f}",
+                     f"{summary['sr50']:.2f}", f"{summary['sr75']:.2f}")
+    console.show(grid)
+    if json_out is not None:
+        reports = {label: part.to_json() for label, part in zip(labels, scores, strict=True)}
+        json_out.write_text(json.dumps(next(iter(reports.values())) if len(reports) == 1 else reports, indent=1),
+                            encoding="utf-8")
+        console.wrote(json_out, "scores (JSON)")
