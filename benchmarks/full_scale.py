@@ -11,7 +11,8 @@ annotations from ../shared (3.5M frames). Then, in one run:
 2. the baseline: what OSTrack's loaders do for the same files (pycocotools `COCO()` for the two COCO-format JSONs
    in their `__init__`, the per-file pandas / csv readers of pytracking's LaSOT, GOT-10k and TrackingNet classes for
    every sequence once);
-3. the COCO-size JSON alone: parse + index as uoht's COCO reader does, beside pycocotools `COCO()`;
+3. the COCO-size JSON alone: parse + index as uoht's COCO reader does (msgspec typed decoding), beside its
+   standard-library path, orjson (when installed) and pycocotools `COCO()`;
 4. peak memory of a build (a child process's max RSS, less that of a child that only imports uoht) against the
    size of the output tables in Arrow;
 5. a fresh process: import, `load_manifest` and the `HybridSampler` index.
@@ -220,22 +221,56 @@ def baseline(roots: dict[str, Path]) -> dict[str, float]:
     return times
 
 
-def coco_json_alone(path: Path) -> tuple[float, float]:
-    """(uoht's COCO reader: load + columns + index, pycocotools COCO()) seconds on the COCO-size JSON."""
+def coco_json_alone(path: Path) -> dict[str, float]:
+    """Seconds to parse + index the COCO-size JSON: uoht's reader (msgspec typed decoding, what the build uses), the
+    same reader's standard-library path (`json.loads` + columns, the fallback for files with bad entries), orjson's
+    untyped `loads` + the same columns, and pycocotools `COCO()` (the reference)."""
     from pycocotools.coco import COCO as PyCOCO  # noqa: N811
 
     from uoht_data.sources import coco
 
+    def index(data: dict, columns) -> None:  # noqa: ANN001
+        rejects: list = []
+        if columns is None:
+            coco._annotation_columns(data["annotations"], path, rejects)
+        coco._index(data, path, rejects)
+
+    times = {}
     start = time.perf_counter()
-    data = coco.load_instances(path)
-    rejects: list = []
-    coco._annotation_columns(data["annotations"], path, rejects)
-    coco._index(data, path, rejects)
-    ours = time.perf_counter() - start
+    index(*coco.read_instances(path))
+    times["uoht (msgspec typed)"] = time.perf_counter() - start
+    start = time.perf_counter()
+    index(coco.load_instances(path), None)
+    times["stdlib json"] = time.perf_counter() - start
+    try:
+        import orjson
+    except ImportError:
+        pass
+    else:
+        start = time.perf_counter()
+        index(orjson.loads(path.read_bytes()), None)
+        times["orjson untyped"] = time.perf_counter() - start
     start = time.perf_counter()
     with contextlib.redirect_stdout(io.StringIO()):
         PyCOCO(str(path))
-    return ours, time.perf_counter() - start
+    times["pycocotools COCO()"] = time.perf_counter() - start
+    return times
+
+
+def warm_cache(roots: dict[str, Path]) -> int:
+    """Read every generated file once, so that the first timed build does not pay for a cold page cache that the
+    baseline (run later) would not; returns the bytes read."""
+    total = 0
+    for root in roots.values():
+        for path in root.rglob("*"):
+            if path.is_file():
+                with open(path, "rb") as f:
+                    total += len(f.read())
+    return total
+
+
+def verdict(ok: bool) -> str:
+    return "met" if ok else "MISSED"
 
 
 # VmHWM, not ru_maxrss: Linux carries ru_maxrss over fork + exec from the parent, VmHWM starts afresh with exec.
@@ -284,6 +319,7 @@ def main() -> None:
     from uoht_data.manifest.load import load_manifest
 
     roots = generate(args.work / f"data-{args.scale}", args.scale)
+    print(f"page cache warmed: {warm_cache(roots) / 2**20:.0f} MiB of annotation files read once")
     spec = spec_for(roots, args.work)
     out = args.work / "manifest"
     totals = {}
@@ -301,19 +337,25 @@ def main() -> None:
     best = min(totals.values())
     print("OSTrack's loaders on the same files: " + ", ".join(f"{k} {v:.2f} s" for k, v in base.items())
           + f"; total {total_base:.2f} s")
-    print(f"-> uoht build is {total_base / best:.2f}x faster than OSTrack's loaders (goal >= 5x)")
+    ratio = total_base / best
+    print(f"GOAL whole build >= 5x faster than OSTrack's loaders: {ratio:.2f}x (best of workers 1/2, "
+          f"{best:.2f} s vs {total_base:.2f} s) -> {verdict(ratio >= 5)}")
 
-    ours, theirs = coco_json_alone(roots["coco"] / "annotations" / "instances_train2017.json")
-    print(f"COCO-size JSON parse + index: uoht {ours:.2f} s, pycocotools COCO() {theirs:.2f} s (goal <= 2 s)")
+    times = coco_json_alone(roots["coco"] / "annotations" / "instances_train2017.json")
+    ours = times["uoht (msgspec typed)"]
+    print("COCO-size JSON parse + index: " + ", ".join(f"{k} {v:.2f} s" for k, v in times.items()))
+    print(f"GOAL COCO-size JSON parse + index <= 2 s: {ours:.2f} s -> {verdict(ours <= 2)}")
 
     build_rss, floor_rss = peak_memory(roots, args.work / "manifest-memory")
-    print(f"peak memory of a build: {build_rss / 2**20:.0f} MiB RSS ({(build_rss - floor_rss) / 2**20:.0f} MiB "
-          f"above the {floor_rss / 2**20:.0f} MiB of the imports) = {(build_rss - floor_rss) / arrow:.2f}x the "
-          f"tables' Arrow size (goal <= 2x)")
+    above = (build_rss - floor_rss) / arrow
+    print(f"GOAL peak memory <= 2x the tables' Arrow size ({arrow / 2**20:.0f} MiB): {build_rss / 2**20:.0f} MiB RSS, "
+          f"{(build_rss - floor_rss) / 2**20:.0f} MiB above the {floor_rss / 2**20:.0f} MiB of the imports = "
+          f"{above:.2f}x -> {verdict(above <= 2)}")
 
     fresh = [float(subprocess.run([sys.executable, "-c", FRESH, str(out)], capture_output=True, text=True,
                                   check=True).stdout.split()[0]) for _ in range(3)]
-    print(f"fresh process: import + load_manifest + HybridSampler index: {min(fresh):.2f} s (goal <= 1 s)")
+    print(f"GOAL fresh process import + load_manifest + HybridSampler index <= 1 s: {min(fresh):.2f} s (best of 3) "
+          f"-> {verdict(min(fresh) <= 1)}")
     print(f"(this machine: {len(__import__('os').sched_getaffinity(0))} cores; "
           f"max RSS of this process {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**10:.0f} MiB)")
 

@@ -18,9 +18,10 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import chain
-from operator import itemgetter
+from operator import attrgetter, itemgetter
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -59,14 +60,89 @@ class _Images:
     height: list[int | None]
 
 
-def load_instances(path: Path) -> dict:
-    """Read a COCO instances JSON; anything that makes it unusable as a whole is a `SourceError` naming the file."""
+class _TypedAnnotation(msgspec.Struct, gc=False):
+    """The fields of one annotation the reader uses; `segmentation` and every other key are skipped unread."""
+
+    id: int
+    image_id: int
+    category_id: int
+    bbox: tuple[float, float, float, float]
+    iscrowd: int | bool = 0
+    ignore: int | bool = 0
+
+
+class _TypedInstances(msgspec.Struct, gc=False):
+    """A COCO instances file as the fast path decodes it: typed annotations, images and categories kept raw."""
+
+    images: msgspec.Raw
+    annotations: list[_TypedAnnotation]
+    categories: msgspec.Raw
+
+
+_TYPED = msgspec.json.Decoder(_TypedInstances)
+
+
+def read_instances(path: Path) -> tuple[dict, _Annotations | None]:
+    """Read a COCO instances JSON: (images/categories/annotations dict, annotation columns when already made).
+
+    The fast path decodes the file once with msgspec into typed annotations (860k COCO 2017 annotations in ~1 s,
+    polygons skipped without building Python objects; the standard library takes 5-9 s) and reads `images` and
+    `categories` with the standard library from their raw bytes. Any file it cannot take whole (a type error,
+    NaN, a huge integer, a duplicate id, broken JSON) goes through `load_instances`, which names each problem:
+    the fast path only ever succeeds where that one would find no annotation to reject, so rejects are the same.
+    """
+    raw = _read_annotation_file(path)
     try:
-        raw = path.read_bytes()
+        typed = _TYPED.decode(raw)
+        images, categories = json.loads(bytes(typed.images)), json.loads(bytes(typed.categories))
+    except (msgspec.DecodeError, ValueError, RecursionError):
+        typed = None
+    if typed is not None and isinstance(images, list) and isinstance(categories, list):
+        columns = _typed_columns(typed.annotations)
+        if columns is not None:
+            return {"images": images, "categories": categories, "annotations": []}, columns
+    del typed
+    return _parse_instances(raw, path), None
+
+
+def _typed_columns(entries: list[_TypedAnnotation]) -> _Annotations | None:
+    """Columns of the typed annotations, under the checks `_try_columns` makes (None when one fails)."""
+    n = len(entries)
+    keys = list(map(attrgetter("id", "image_id", "category_id"), entries))
+    try:
+        ints = np.fromiter(chain.from_iterable(keys), np.int64, count=3 * n).reshape(n, 3)
+    except OverflowError:
+        return None
+    del keys
+    xywh = np.fromiter(chain.from_iterable(map(attrgetter("bbox"), entries)), np.float64, count=4 * n).reshape(n, 4)
+    with np.errstate(over="ignore"):
+        xywh = xywh.astype(np.float32)
+    flags = list(map(attrgetter("iscrowd", "ignore"), entries))
+    try:
+        skipped = np.fromiter(chain.from_iterable(flags), np.int64, count=2 * n).reshape(n, 2).any(axis=1)
+    except OverflowError:
+        return None
+    if not np.isfinite(xywh).all() or len(np.unique(ints[:, 0])) != n:
+        return None
+    return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh, skipped)
+
+
+def _read_annotation_file(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
     except FileNotFoundError:
         raise SourceError("annotation file not found", path) from None
     except OSError as exc:
         raise SourceError(f"cannot read annotation file: {exc.strerror}", path) from None
+
+
+def load_instances(path: Path) -> dict:
+    """Read a COCO instances JSON; anything that makes it unusable as a whole is a `SourceError` naming the file."""
+    return _parse_instances(_read_annotation_file(path), path)
+
+
+def _parse_instances(raw: bytes, path: Path) -> dict:
+    """The standard library's parse of a whole instances file, with one-line errors naming file, line and column."""
     try:
         data = json.loads(raw)
     except json.JSONDecodeError as exc:
@@ -86,12 +162,12 @@ def load_instances(path: Path) -> dict:
 def scan_instances(source: SourceSpec, annotations: Path, images: Path, options: ScanOptions) -> SourceScan:
     """Read one COCO-format detection set: `annotations` (instances JSON) describing the files under `images`."""
     root = source.root
-    data = load_instances(annotations)
+    data, columns = read_instances(annotations)
     prefix = _image_prefix(root, images)
     if source.verify_images and not images.is_dir():
         raise SourceError("image folder not found", images)
     rejects: list[Reject] = []
-    anns = _annotation_columns(data["annotations"], annotations, rejects)
+    anns = columns if columns is not None else _annotation_columns(data["annotations"], annotations, rejects)
     coco, duplicate_images = _index(data, annotations, rejects)
     candidate = np.flatnonzero(~anns.skipped)
     _LOG.info("%s: %d crowd/ignore annotations skipped", annotations, int(anns.skipped.sum()))
@@ -393,4 +469,4 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     return scan_instances(source, annotations, images, options)
 
 
-__all__ = ["load_instances", "scan", "scan_instances"]
+__all__ = ["load_instances", "read_instances", "scan", "scan_instances"]
