@@ -345,3 +345,43 @@ def test_bom_in_the_json_is_accepted(tmp_path: Path) -> None:
     path = _write_coco(root)
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
     assert len(_build(tmp_path, root)) == 3
+
+
+def _instances_with(tmp_path: Path, annotations: list[dict]) -> Path:
+    """The default two-image file with its annotations replaced as given (raw JSON entries, image ids 1 and 2)."""
+    path = _write_coco(tmp_path / "coco")
+    _edit_json(path, lambda data: data.update(annotations=annotations))
+    return path
+
+
+def _columns_of(path: Path):  # noqa: ANN202 - the reader's private columns
+    from uoht_data.sources import coco
+
+    data, fast = coco.read_instances(path)
+    rejects: list = []
+    slow = coco._annotation_columns(coco.load_instances(path)["annotations"], path, rejects)
+    return data, fast, slow, rejects
+
+
+def test_typed_fast_path_gives_the_standard_librarys_columns(tmp_path: Path) -> None:
+    path = _instances_with(tmp_path, [
+        {"id": 3, "image_id": 1, "bbox": [1, 2.25, 10, 20], "category_id": 1, "iscrowd": False,
+         "segmentation": [[1.0, 2.0, 3.0, 4.0]], "area": 200.0, "extra": {"nested": [1, 2]}},
+        {"id": 2**40, "image_id": 2, "bbox": [-1e-3, 0, 1e30, 5], "category_id": 90, "iscrowd": 1},
+        {"id": -5, "image_id": 1, "bbox": [0, 0, 0, 0], "category_id": 18, "ignore": 2},
+    ])
+    data, fast, slow, rejects = _columns_of(path)
+    assert fast is not None and not rejects
+    for name in ("ids", "image_ids", "category_ids", "boxes", "skipped"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
+    assert data["images"] == json.loads(path.read_text())["images"]
+
+
+@pytest.mark.parametrize("bad", [{"bbox": [True, 0, 1, 1]}, {"id": 7}, {"bbox": [1, 2, 3]}, {"iscrowd": 0.5},
+                                 {"category_id": 2**64}, {"bbox": [1e39, 0, 1, 1]}, {"image_id": "1"}])
+def test_files_with_a_bad_annotation_take_the_standard_path(tmp_path: Path, bad: dict) -> None:
+    path = _instances_with(tmp_path, [{"id": 7, "image_id": 1, "bbox": [0, 0, 5, 5], "category_id": 1},
+                                      {"id": 8, "image_id": 1, "bbox": [0, 0, 5, 5], "category_id": 1, **bad}])
+    _, fast, slow, rejects = _columns_of(path)
+    assert fast is None and len(slow.ids) == 1
+    assert len(rejects) == 1 and rejects[0].reason.startswith("annotations[1]: ")

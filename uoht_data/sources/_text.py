@@ -11,7 +11,6 @@ any value that is not finite once cast to float32 (`1e39`). A UTF-8 byte-order m
 annotation file (box or flag file) is ignored; anywhere else it is an error.
 """
 
-import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,59 +58,75 @@ def _read(path: Path | str) -> bytes:
         return file.read()
 
 
-def read_box_files(paths: list[Path] | list[str], sequences: list[str]) -> list[BoxFile]:
-    """Parse `x,y,w,h` files (comma, tab or space separated; CRLF and leading spaces allowed)."""
-    blobs: list[bytes | None] = []
+def read_box_files(paths: list[Path] | list[str], sequences: list[str], threads: bool = False) -> list[BoxFile]:
+    """Parse `x,y,w,h` files (comma, tab or space separated; CRLF and leading spaces allowed).
+
+    `threads` lets the one CSV pass use pyarrow's thread pool (the pass is most of the time: 14M TrackingNet rows
+    take ~3 s on one core). Memory: the files are held once, as one joined buffer (each file is a slice of it),
+    beside the float32 boxes.
+    """
     results: dict[int, BoxFile] = {}
+    parts: list[bytes] = []
+    good: list[int] = []
     for i, path in enumerate(paths):
         try:
-            blobs.append(_normalise(_read(path)))
+            parts.append(_normalise(_read(path)))
         except OSError as exc:
-            blobs.append(None)
             results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
-    good = [i for i, b in enumerate(blobs) if b is not None]
-    counts = np.array([blobs[i].count(b"\n") + 1 if blobs[i] else 0 for i in good], dtype=np.int64)
-    # Joined with the newline each normalised file lacks: no per-file copy to append one.
-    joined = b"\n".join(blobs[i] for i in good if blobs[i])
-    table = _parse_csv(joined + b"\n") if joined else None
+        else:
+            good.append(i)
+    sizes = np.fromiter(map(len, parts), np.int64, count=len(parts))
+    counts = np.fromiter((p.count(b"\n") + 1 if p else 0 for p in parts), np.int64, count=len(parts))
+    # Joined with the newline each normalised file lacks, empty files left out: file k is joined[begin[k]:end[k]].
+    joined = b"\n".join([p for p in parts if p] + [b""])
+    del parts
+    stride = np.where(sizes > 0, sizes + 1, 0)
+    begin = np.cumsum(stride) - stride
+    blob_ends = begin + sizes
+
+    def blob(k: int) -> bytes:
+        return joined[begin[k]:blob_ends[k]]
+
+    table = _parse_csv(joined, threads) if len(joined) else None
     if table is not None and table.num_rows == int(counts.sum()):
         # Column-major: each file's boxes are a (n, 4) view whose columns are contiguous, which is how the
         # manifest stores them (one array per coordinate), so the boxes are converted and copied once each.
         columns = np.empty((4, table.num_rows), dtype=np.float32)
         for k, name in enumerate(_BOX_NAMES):
             columns[k] = to_numpy(table.column(name))
-        boxes = columns.T
         integers = pa.types.is_integer(table.schema.field("x").type)  # integers cannot be NaN or infinite
+        del table
+        boxes = columns.T
         bad_rows = [] if integers else np.flatnonzero(~np.isfinite(columns).all(axis=0))
         ends = np.cumsum(counts)
         bad_files = {int(np.searchsorted(ends, r, side="right")) for r in bad_rows}
         if b"x" in joined or b"X" in joined:  # the CSV reader's integers accept hexadecimal 0x10; the grammar does not
-            bad_files |= {k for k, i in enumerate(good) if b"x" in blobs[i] or b"X" in blobs[i]}
+            bad_files |= {k for k in range(len(good)) if b"x" in blob(k) or b"X" in blob(k)}
         start = 0
         for k, i in enumerate(good):
             stop = int(ends[k])
             if k in bad_files or stop == start:  # an empty file is reported by the slow parse
-                results[i] = _parse_slow(paths[i], sequences[i], blobs[i])
+                results[i] = _parse_slow(paths[i], sequences[i], blob(k))
             else:
                 results[i] = BoxFile(paths[i], boxes[start:stop], None)
             start = stop
     else:
-        for i in good:
-            results[i] = _parse_slow(paths[i], sequences[i], blobs[i])
+        for k, i in enumerate(good):
+            results[i] = _parse_slow(paths[i], sequences[i], blob(k))
     return [results[i] for i in range(len(paths))]
 
 
-def _parse_csv(data: bytes) -> pa.Table | None:
+def _parse_csv(data: bytes, threads: bool = False) -> pa.Table | None:
     """One strict CSV pass; None when any row is malformed (the caller then finds which).
 
     Integer boxes (LaSOT) parse ~1.4x faster as int32; float files fail that at their first block and are re-read
-    as float32, the manifest's box type.
+    as float32, the manifest's box type. The bytes are wrapped, not copied.
     """
     for column_type in (pa.int32(), pa.float32()):
         try:
             return pacsv.read_csv(
-                io.BytesIO(data),
-                read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=False),
+                pa.BufferReader(pa.py_buffer(data)),
+                read_options=pacsv.ReadOptions(column_names=_BOX_NAMES, use_threads=threads),
                 parse_options=pacsv.ParseOptions(delimiter=",", quote_char=False, ignore_empty_lines=False),
                 convert_options=pacsv.ConvertOptions(column_types={n: column_type for n in _BOX_NAMES},
                                                      null_values=[], strings_can_be_null=False,

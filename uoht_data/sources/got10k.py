@@ -140,7 +140,7 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     if options.progress and len(picked) > len(present):
         options.progress(len(picked) - len(present))
     seq_dirs = [source.root / folder / name for name in present]
-    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], present)
+    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], present, threads=options.workers > 1)
     parsed: list[VideoSequence] = []
     for name, seq_dir, box_file in zip(present, seq_dirs, box_files, strict=True):
         sequence = _read_sequence(name, seq_dir, folder, box_file, source.split, rejects)

@@ -77,7 +77,8 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     if options.set_total:
         options.set_total(len(pairs))
     seq_dirs = [os.path.join(source.root, cls, seq) for cls, seq in pairs]  # strings: 4200 paths, no pathlib
-    box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], [seq for _, seq in pairs])
+    box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], [seq for _, seq in pairs],
+                               threads=options.workers > 1)
     parsed: list[VideoSequence] = []
     for (cls, seq), seq_dir, box_file in zip(pairs, seq_dirs, box_files, strict=True):
         if box_file.reject:

@@ -61,6 +61,10 @@ def chunks(root: Path, split: str) -> list[str]:
     return sorted(found, key=lambda name: int(_CHUNK.fullmatch(name)[1]))
 
 
+def _name(path: Path) -> str:
+    return path.name
+
+
 def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str, str]]:
     """(chunk, sequence) of every `anno/<sequence>.txt`; a name that is not UTF-8, or a sequence already seen in an
     earlier chunk, is a reject naming the anno file."""
@@ -70,7 +74,7 @@ def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str
         anno = root / chunk / "anno"
         if not anno.is_dir():
             raise SourceError("chunk has no anno folder", anno)
-        for path in sorted(anno.iterdir()):
+        for path in sorted(anno.iterdir(), key=_name):  # same folder: by name, as Path order, ~3x cheaper
             if path.suffix != ".txt" or not path.is_file():
                 continue
             if not is_utf8(path.name):
@@ -93,7 +97,8 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     pairs = _anno_files(source.root, source.split, rejects)
     if options.set_total:
         options.set_total(len(pairs))
-    box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs])
+    box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs],
+                               threads=options.workers > 1)
     parsed: list[VideoSequence] = []
     for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
         if box_file.reject or box_file.boxes is None:
