@@ -106,25 +106,24 @@ def read_instances(path: Path) -> tuple[dict, _Annotations | None]:
 
 
 def _typed_columns(entries: list[_TypedAnnotation]) -> _Annotations | None:
-    """Columns of the typed annotations, under the checks `_try_columns` makes (None when one fails)."""
+    """Columns of the typed annotations, under the checks `_try_columns` makes (None when one fails).
+
+    One `fromiter` per field (~40 ms each for 860k) and a sort for the uniqueness test (`np.unique`'s hash takes
+    ~0.6 s on 860k ids).
+    """
     n = len(entries)
-    keys = list(map(attrgetter("id", "image_id", "category_id"), entries))
     try:
-        ints = np.fromiter(chain.from_iterable(keys), np.int64, count=3 * n).reshape(n, 3)
+        ints = [np.fromiter(map(attrgetter(key), entries), np.int64, count=n)
+                for key in ("id", "image_id", "category_id", "iscrowd", "ignore")]
     except OverflowError:
         return None
-    del keys
     xywh = np.fromiter(chain.from_iterable(map(attrgetter("bbox"), entries)), np.float64, count=4 * n).reshape(n, 4)
     with np.errstate(over="ignore"):
         xywh = xywh.astype(np.float32)
-    flags = list(map(attrgetter("iscrowd", "ignore"), entries))
-    try:
-        skipped = np.fromiter(chain.from_iterable(flags), np.int64, count=2 * n).reshape(n, 2).any(axis=1)
-    except OverflowError:
+    ids = np.sort(ints[0])
+    if not np.isfinite(xywh).all() or (ids[1:] == ids[:-1]).any():
         return None
-    if not np.isfinite(xywh).all() or len(np.unique(ints[:, 0])) != n:
-        return None
-    return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh, skipped)
+    return _Annotations(ints[0], ints[1], ints[2], xywh, (ints[3] != 0) | (ints[4] != 0))
 
 
 def _read_annotation_file(path: Path) -> bytes:

@@ -7,6 +7,7 @@ classes: they come from an optional `sequence<TAB>class` map, else stay unknown.
 (`"TRAIN_0,TRAIN_3"`) or is `"all"` (every `TRAIN_<k>` folder present).
 """
 
+import os
 import re
 from pathlib import Path
 
@@ -97,7 +98,8 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     pairs = _anno_files(source.root, source.split, rejects)
     if options.set_total:
         options.set_total(len(pairs))
-    box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs],
+    root = str(source.root)  # string paths: 30k Path joins cost ~0.5 s
+    box_files = read_box_files([os.path.join(root, c, "anno", f"{s}.txt") for c, s in pairs], [s for _, s in pairs],
                                threads=options.workers > 1)
     parsed: list[VideoSequence] = []
     for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
