@@ -78,6 +78,8 @@ CASES = [
     ("spec root with [/b]", lambda w, t: ["build-manifest", _write(
         t / "s.toml", f'name = "t"\n[[sources]]\nkind = "lasot"\nroot = "{t / "gone[" / "b]"}"\n'),
         "--out", str(t / "m")], 2, ["gone[/b]"]),
+    ("build unknown --engine", lambda w, t: ["build-manifest", str(w.spec), "--out", str(t / "m"), "--engine",
+                                             "[spark]"], 2, ["unknown build engine '[spark]'"]),
     ("stats missing manifest", lambda w, t: ["stats", str(t / "none[/b]")], 2, ["none[/b]"]),
     ("stats on a file", lambda w, t: ["stats", str(w.spec)], 2, ["spec.toml"]),
     ("stats --json bad suffix", lambda w, t: ["stats", str(w.manifest), "--json", str(t / "r[x].xyz")], 2,

@@ -18,6 +18,9 @@ def build_manifest_command(
     out: Annotated[Path, typer.Option("--out", "-o", help="Manifest folder to write (replaced atomically).")],
     strict: Annotated[bool, typer.Option(help="Fail (exit 1, write nothing) on any rejected row.")] = False,
     workers: Annotated[int, typer.Option(min=1, help="Threads for image-file checks.")] = 1,
+    engine: Annotated[str, typer.Option(help="local, or ray: sources read as Ray tasks (needs uoht[ray]).")] = "local",
+    address: Annotated[str | None, typer.Option(help="Ray cluster to use with --engine ray ('auto': the one "
+                                                     "`ray start` made); default a new local instance.")] = None,
 ) -> None:
     """Read every source of SPEC from its official layout and write a Parquet manifest to OUT.
 
@@ -29,7 +32,8 @@ def build_manifest_command(
         parsed = load_spec(spec)
         with console.progress() as progress:
             result = build_manifest(parsed, out, strict=strict, workers=workers,
-                                    on_source=lambda source: _scan_options(progress, source, workers))
+                                    on_source=lambda source: _scan_options(progress, source, workers),
+                                    engine=engine, address=address)
     _print_summary(console, result)
 
 

@@ -3,7 +3,7 @@
 import json
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 
 from uoht_data import __version__
 from uoht_data.domain import assign_domains, read_overrides
-from uoht_data.errors import CheckFailed, SourceError
+from uoht_data.errors import CheckFailed, SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
 from uoht_data.sources import LAYOUTS, READERS, Reject, ScanOptions, SourceScan
@@ -60,7 +60,7 @@ OnSource = Callable[[SourceSpec], ScanOptions]
 
 def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: int = 1,
                    on_source: OnSource | None = None, use_exchange: bool = True,
-                   on_step: OnStep | None = None) -> BuildResult:
+                   on_step: OnStep | None = None, engine: str = "local", address: str | None = None) -> BuildResult:
     """Scan all sources and write `out` (sequences, frames, rejects, manifest.json).
 
     The output is written to a hidden folder beside `out` and renamed into place, so a failed or killed build
@@ -69,14 +69,15 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     only when it is a uoht manifest or an empty folder (else `ManifestError`); leftovers of killed builds of `out`
     are recovered first (`uoht_data.manifest.install`). `use_exchange` = False forces the two-rename swap used
     where renameat2 is missing; `on_step` is called after each step of the final swap (the crash tests kill there).
+    `engine` "ray" reads the sources as Ray tasks (`uoht_data.manifest.ray_engine`, cluster at `address`; `on_source`
+    is not called, progress stays on the nodes); everything after the scan runs here, as with "local".
     """
     out = Path(out).absolute()
     recovered = tuple(recover(out))
     check_replaceable(out)
     scans: list[tuple[SourceSpec, SourceScan]] = []
-    for source in spec.sources:
-        options = on_source(source) if on_source else ScanOptions(workers=workers)
-        scan = _finish_source(source, READERS[source.kind](source, options))
+    for source, raw in zip(spec.sources, _scan_sources(spec, workers, on_source, engine, address), strict=True):
+        scan = _finish_source(source, raw)
         if not scan.sequences.num_rows and not source.allow_empty:
             raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
                               f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
@@ -97,6 +98,20 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
         if tmp.exists():
             shutil.rmtree(tmp)
     return BuildResult(out=out, summaries=summaries, rejects=rejects, recovered=recovered)
+
+
+def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, engine: str, address: str | None
+                  ) -> Iterator[SourceScan]:
+    """Each source's reader output, in spec order: one after the other here, or as Ray tasks."""
+    if engine == "ray":
+        from uoht_data.manifest.ray_engine import scan_sources  # Ray is imported only for this engine
+
+        yield from scan_sources(spec.sources, workers, address)
+    elif engine == "local":
+        for source in spec.sources:
+            yield READERS[source.kind](source, on_source(source) if on_source else ScanOptions(workers=workers))
+    else:
+        raise UohtError(f"unknown build engine {engine!r} (expected 'local' or 'ray')")
 
 
 def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
