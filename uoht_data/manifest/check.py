@@ -44,9 +44,13 @@ def info_problem(info: object) -> str | None:
 
 
 def read_table(path: Path) -> pa.Table:
-    """A whole Parquet file; unreadable or not Parquet is a `ManifestError` naming it."""
+    """A whole Parquet file; unreadable or not Parquet is a `ManifestError` naming it.
+
+    Memory-mapped: the ranks of a node reading one manifest share the file's pages in the page cache (the decoded
+    columns are each rank's own).
+    """
     try:
-        return pq.ParquetFile(path).read()
+        return pq.ParquetFile(path, memory_map=True).read()
     except FileNotFoundError:
         raise ManifestError("missing", path) from None
     except (pa.ArrowException, OSError) as exc:
