@@ -62,30 +62,32 @@ def chunks(root: Path, split: str) -> list[str]:
     return sorted(found, key=lambda name: int(_CHUNK.fullmatch(name)[1]))
 
 
-def _name(path: Path) -> str:
-    return path.name
+def _txt_files(folder: Path) -> list[str]:
+    """Names of the `*.txt` files in `folder`, sorted (as `Path.suffix == ".txt"` and `Path.is_file()` decide, from one
+    `scandir`: 30k `Path` objects and `stat` calls cost ~2 s)."""
+    with os.scandir(folder) as entries:
+        return sorted(e.name for e in entries if e.name.endswith(".txt") and e.name != ".txt" and e.is_file())
 
 
 def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str, str]]:
     """(chunk, sequence) of every `anno/<sequence>.txt`; a name that is not UTF-8, or a sequence already seen in an
     earlier chunk, is a reject naming the anno file."""
     pairs: list[tuple[str, str]] = []
-    seen: dict[str, Path] = {}
+    seen: dict[str, str] = {}
     for chunk in chunks(root, split):
         anno = root / chunk / "anno"
         if not anno.is_dir():
             raise SourceError("chunk has no anno folder", anno)
-        for path in sorted(anno.iterdir(), key=_name):  # same folder: by name, as Path order, ~3x cheaper
-            if path.suffix != ".txt" or not path.is_file():
-                continue
-            if not is_utf8(path.name):
-                rejects.append(Reject(None, printable(str(path)), None, "anno file name is not UTF-8"))
-            elif path.stem in seen:
-                rejects.append(Reject(path.stem, str(path), None,
-                                      f"duplicate sequence id (first in {seen[path.stem]})"))
+        folder = str(anno)
+        for name in _txt_files(anno):
+            path, stem = os.path.join(folder, name), name[:-4]
+            if not is_utf8(name):
+                rejects.append(Reject(None, printable(path), None, "anno file name is not UTF-8"))
+            elif stem in seen:
+                rejects.append(Reject(stem, path, None, f"duplicate sequence id (first in {seen[stem]})"))
             else:
-                seen[path.stem] = path
-                pairs.append((chunk, path.stem))
+                seen[stem] = path
+                pairs.append((chunk, stem))
     return pairs
 
 
