@@ -144,13 +144,13 @@ def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np
     visible = to_numpy(sequences.column("num_visible")).astype(np.int64)
     start = to_numpy(sequences.column("frame_start")).astype(np.int64)
     _check_values(sequences, frames, visible, path)
-    sources = to_numpy(sequences.column("source"))
-    unknown = sorted(set(np.unique(sources).tolist()) - set(info["sources"]))
+    sources = sequences.column("source")  # compared in Arrow: np.unique over 1M Python strings takes ~0.5 s
+    unknown = sorted(set(pc.unique(sources).to_pylist()) - set(info["sources"]))
     if unknown:
         raise ManifestError(f"source {unknown[0]!r} is not in manifest.json", path)
     masks: dict[str, np.ndarray] = {}
     for name, entry in info["sources"].items():
-        mask = sources == name
+        mask = to_numpy(pc.fill_null(pc.equal(sources, name), False))
         counts = frames[mask]
         if int(mask.sum()) != entry["sequences"]:
             raise ManifestError(f"source {name!r} has {int(mask.sum())} sequence rows, manifest.json says "

@@ -66,26 +66,32 @@ def read_box_files(paths: list[Path] | list[str], sequences: list[str], threads:
     beside the float32 boxes.
     """
     results: dict[int, BoxFile] = {}
-    parts: list[bytes] = []
     good: list[int] = []
+    sizes: list[int] = []
+    counts_: list[int] = []
+    # Appended to one buffer as read, each with the newline a normalised file lacks (empty files left out): the
+    # files are never held twice (a list of them joined afterwards would be, ~400 MB for TrackingNet).
+    joined = bytearray()
     for i, path in enumerate(paths):
         try:
-            parts.append(_normalise(_read(path)))
+            part = _normalise(_read(path))
         except OSError as exc:
             results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
-        else:
-            good.append(i)
-    sizes = np.fromiter(map(len, parts), np.int64, count=len(parts))
-    counts = np.fromiter((p.count(b"\n") + 1 if p else 0 for p in parts), np.int64, count=len(parts))
-    # Joined with the newline each normalised file lacks, empty files left out: file k is joined[begin[k]:end[k]].
-    joined = b"\n".join([p for p in parts if p] + [b""])
-    del parts
-    stride = np.where(sizes > 0, sizes + 1, 0)
+            continue
+        good.append(i)
+        sizes.append(len(part))
+        counts_.append(part.count(b"\n") + 1 if part else 0)
+        if part:
+            joined += part
+            joined += b"\n"
+    counts = np.array(counts_, dtype=np.int64)
+    size = np.array(sizes, dtype=np.int64)
+    stride = np.where(size > 0, size + 1, 0)
     begin = np.cumsum(stride) - stride
-    blob_ends = begin + sizes
+    blob_ends = begin + size
 
     def blob(k: int) -> bytes:
-        return joined[begin[k]:blob_ends[k]]
+        return bytes(joined[begin[k]:blob_ends[k]])  # file k, as read and normalised
 
     table = _parse_csv(joined, threads) if len(joined) else None
     if table is not None and table.num_rows == int(counts.sum()):
