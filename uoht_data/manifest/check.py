@@ -122,6 +122,13 @@ def check_schema(actual: pa.Schema, expected: pa.Schema, path: Path) -> None:
     raise ManifestError(f"unexpected column(s) {', '.join(extra)}" if extra else "columns out of order", path)
 
 
+def _bad_templates(templates: pa.Array | pa.ChunkedArray) -> pa.Array | pa.ChunkedArray:
+    """True where a path template is not a frame path confined to its source root."""
+    return pc.or_(
+        pc.invert(pc.match_substring_regex(templates, _TEMPLATE)),
+        pc.match_substring_regex(templates, _ESCAPE))
+
+
 def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np.ndarray]:
     """The sequences table against manifest.json and the frames footers; returns each source's row mask.
 
@@ -134,9 +141,10 @@ def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np
         if sequences.column(name).null_count:
             raise ManifestError(f"column {name} has null values", path)
     templates = sequences.column("path_template")
-    bad = pc.or_(pc.invert(pc.match_substring_regex(templates, _TEMPLATE)),
-                 pc.match_substring_regex(templates, _ESCAPE))
-    if pc.any(bad).as_py():
+    # Checked on the distinct templates (the annotations of one COCO image share one: ~3x fewer at full scale), the
+    # full column only to name the first bad row.
+    if pc.any(_bad_templates(pc.unique(templates))).as_py():
+        bad = _bad_templates(templates)
         row = int(np.flatnonzero(to_numpy(bad))[0])
         raise ManifestError(f"row {row}: path_template {templates[row].as_py()!r} is not a frame path confined to "
                             "the source root", path)
