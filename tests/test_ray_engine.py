@@ -16,6 +16,7 @@ from uoht_data.layouts import (
 )
 from uoht_data.manifest import schema
 from uoht_data.manifest.build import build_manifest
+from uoht_data.manifest.ray_engine import local_temp_dir
 from uoht_data.spec import load_spec
 
 ray = pytest.importorskip("ray")
@@ -59,7 +60,9 @@ def _six_sources(root: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def local_ray():  # noqa: ANN201
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    temp = local_temp_dir()  # the suite runs under a TMPDIR too long for Ray's sockets
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
+             **({"_temp_dir": temp} if temp else {}))
     yield
     ray.shutdown()
 

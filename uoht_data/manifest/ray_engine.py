@@ -9,9 +9,25 @@ for row. The unit of work is a whole source: sources run in parallel, a single s
 installed.
 """
 
+import os
+import tempfile
+
 from uoht_data.errors import SourceError, UohtError
 from uoht_data.sources import READERS, ScanOptions, SourceScan
 from uoht_data.spec import SourceSpec
+
+# Ray puts its sockets at <temp>/ray/session_<date>_<time>_<us>_<pid>/sockets/plasma_store: ~70 bytes below <temp>,
+# and a Unix socket path has at most 107 (a job's long TMPDIR on a cluster overflows it).
+_SESSION_PATH = 72
+_SUN_PATH_MAX = 107
+
+
+def local_temp_dir() -> str | None:
+    """A temp folder for a Ray instance started here: None (Ray's own choice, under TMPDIR) when its socket paths fit,
+    else `/tmp/ray` (Ray's usual default), so a long TMPDIR does not stop the build."""
+    if len(os.fsencode(tempfile.gettempdir())) + len("/ray") + _SESSION_PATH <= _SUN_PATH_MAX:
+        return None
+    return "/tmp/ray"
 
 
 def _scan(source: SourceSpec, workers: int) -> SourceScan:
@@ -33,7 +49,8 @@ def scan_sources(sources: tuple[SourceSpec, ...] | list[SourceSpec], workers: in
     connect = not ray.is_initialized()
     if connect:
         try:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False)
+            ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     **({"_temp_dir": local_temp_dir()} if address is None and local_temp_dir() else {}))
         except ConnectionError as exc:
             raise UohtError(f"cannot reach the Ray cluster at --address {address}: {exc}") from None
     try:
@@ -53,4 +70,4 @@ def scan_sources(sources: tuple[SourceSpec, ...] | list[SourceSpec], workers: in
             ray.shutdown()
 
 
-__all__ = ["scan_sources"]
+__all__ = ["local_temp_dir", "scan_sources"]
