@@ -44,9 +44,13 @@ def info_problem(info: object) -> str | None:
 
 
 def read_table(path: Path) -> pa.Table:
-    """A whole Parquet file; unreadable or not Parquet is a `ManifestError` naming it."""
+    """A whole Parquet file; unreadable or not Parquet is a `ManifestError` naming it.
+
+    Memory-mapped: the ranks of a node reading one manifest share the file's pages in the page cache (the decoded
+    columns are each rank's own).
+    """
     try:
-        return pq.ParquetFile(path).read()
+        return pq.ParquetFile(path, memory_map=True).read()
     except FileNotFoundError:
         raise ManifestError("missing", path) from None
     except (pa.ArrowException, OSError) as exc:
@@ -118,6 +122,13 @@ def check_schema(actual: pa.Schema, expected: pa.Schema, path: Path) -> None:
     raise ManifestError(f"unexpected column(s) {', '.join(extra)}" if extra else "columns out of order", path)
 
 
+def _bad_templates(templates: pa.Array | pa.ChunkedArray) -> pa.Array | pa.ChunkedArray:
+    """True where a path template is not a frame path confined to its source root."""
+    return pc.or_(
+        pc.invert(pc.match_substring_regex(templates, _TEMPLATE)),
+        pc.match_substring_regex(templates, _ESCAPE))
+
+
 def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np.ndarray]:
     """The sequences table against manifest.json and the frames footers; returns each source's row mask.
 
@@ -130,9 +141,10 @@ def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np
         if sequences.column(name).null_count:
             raise ManifestError(f"column {name} has null values", path)
     templates = sequences.column("path_template")
-    bad = pc.or_(pc.invert(pc.match_substring_regex(templates, _TEMPLATE)),
-                 pc.match_substring_regex(templates, _ESCAPE))
-    if pc.any(bad).as_py():
+    # Checked on the distinct templates (the annotations of one COCO image share one: ~3x fewer at full scale), the
+    # full column only to name the first bad row.
+    if pc.any(_bad_templates(pc.unique(templates))).as_py():
+        bad = _bad_templates(templates)
         row = int(np.flatnonzero(to_numpy(bad))[0])
         raise ManifestError(f"row {row}: path_template {templates[row].as_py()!r} is not a frame path confined to "
                             "the source root", path)
@@ -140,13 +152,13 @@ def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np
     visible = to_numpy(sequences.column("num_visible")).astype(np.int64)
     start = to_numpy(sequences.column("frame_start")).astype(np.int64)
     _check_values(sequences, frames, visible, path)
-    sources = to_numpy(sequences.column("source"))
-    unknown = sorted(set(np.unique(sources).tolist()) - set(info["sources"]))
+    sources = sequences.column("source")  # compared in Arrow: np.unique over 1M Python strings takes ~0.5 s
+    unknown = sorted(set(pc.unique(sources).to_pylist()) - set(info["sources"]))
     if unknown:
         raise ManifestError(f"source {unknown[0]!r} is not in manifest.json", path)
     masks: dict[str, np.ndarray] = {}
     for name, entry in info["sources"].items():
-        mask = sources == name
+        mask = to_numpy(pc.fill_null(pc.equal(sources, name), False))
         counts = frames[mask]
         if int(mask.sum()) != entry["sequences"]:
             raise ManifestError(f"source {name!r} has {int(mask.sum())} sequence rows, manifest.json says "

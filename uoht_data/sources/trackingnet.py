@@ -7,6 +7,7 @@ classes: they come from an optional `sequence<TAB>class` map, else stay unknown.
 (`"TRAIN_0,TRAIN_3"`) or is `"all"` (every `TRAIN_<k>` folder present).
 """
 
+import os
 import re
 from pathlib import Path
 
@@ -61,26 +62,32 @@ def chunks(root: Path, split: str) -> list[str]:
     return sorted(found, key=lambda name: int(_CHUNK.fullmatch(name)[1]))
 
 
+def _txt_files(folder: Path) -> list[str]:
+    """Names of the `*.txt` files in `folder`, sorted (as `Path.suffix == ".txt"` and `Path.is_file()` decide, from one
+    `scandir`: 30k `Path` objects and `stat` calls cost ~2 s)."""
+    with os.scandir(folder) as entries:
+        return sorted(e.name for e in entries if e.name.endswith(".txt") and e.name != ".txt" and e.is_file())
+
+
 def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str, str]]:
     """(chunk, sequence) of every `anno/<sequence>.txt`; a name that is not UTF-8, or a sequence already seen in an
     earlier chunk, is a reject naming the anno file."""
     pairs: list[tuple[str, str]] = []
-    seen: dict[str, Path] = {}
+    seen: dict[str, str] = {}
     for chunk in chunks(root, split):
         anno = root / chunk / "anno"
         if not anno.is_dir():
             raise SourceError("chunk has no anno folder", anno)
-        for path in sorted(anno.iterdir()):
-            if path.suffix != ".txt" or not path.is_file():
-                continue
-            if not is_utf8(path.name):
-                rejects.append(Reject(None, printable(str(path)), None, "anno file name is not UTF-8"))
-            elif path.stem in seen:
-                rejects.append(Reject(path.stem, str(path), None,
-                                      f"duplicate sequence id (first in {seen[path.stem]})"))
+        folder = str(anno)
+        for name in _txt_files(anno):
+            path, stem = os.path.join(folder, name), name[:-4]
+            if not is_utf8(name):
+                rejects.append(Reject(None, printable(path), None, "anno file name is not UTF-8"))
+            elif stem in seen:
+                rejects.append(Reject(stem, path, None, f"duplicate sequence id (first in {seen[stem]})"))
             else:
-                seen[path.stem] = path
-                pairs.append((chunk, path.stem))
+                seen[stem] = path
+                pairs.append((chunk, stem))
     return pairs
 
 
@@ -93,7 +100,9 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     pairs = _anno_files(source.root, source.split, rejects)
     if options.set_total:
         options.set_total(len(pairs))
-    box_files = read_box_files([source.root / c / "anno" / f"{s}.txt" for c, s in pairs], [s for _, s in pairs])
+    root = str(source.root)  # string paths: 30k Path joins cost ~0.5 s
+    box_files = read_box_files([os.path.join(root, c, "anno", f"{s}.txt") for c, s in pairs], [s for _, s in pairs],
+                               threads=options.workers > 1)
     parsed: list[VideoSequence] = []
     for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
         if box_file.reject or box_file.boxes is None:
