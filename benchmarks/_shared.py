@@ -2,6 +2,8 @@
 
 import importlib.util
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -25,3 +27,13 @@ def require(module: str, extra: str = "bench") -> None:
     """Exit 2 naming the extra to install when a baseline's library is missing."""
     if importlib.util.find_spec(module) is None:
         _stop(f"this benchmark's baseline needs {module}: pip install -e '.[{extra}]'")
+
+
+def best_of(fn: Callable[[], object], repeats: int = 3) -> float:
+    """Fastest of `repeats` runs of `fn` (seconds): the run least disturbed by other processes."""
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return min(times)

@@ -12,10 +12,10 @@ The AdamW moments are filled by one step on zero gradients (no forward pass: bas
 import argparse
 import os
 import tempfile
-import time
 from pathlib import Path
 
 import torch
+from _shared import best_of
 
 from uoht_data.tracker.checkpoint import read_checkpoint, save_checkpoint
 from uoht_data.tracker.model import create_tracker
@@ -25,14 +25,6 @@ EPOCHS = 300  # OSTrack TRAIN.EPOCH
 SAVE_EVERY, KEEP_LAST = 10, 5  # TrainConfig's defaults
 
 
-def _best(fn, repeats: int) -> float:
-    """Fastest of `repeats` runs (seconds): the least disturbed by other processes."""
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def measure(size: str, folder: Path, repeats: int) -> None:
@@ -54,10 +46,10 @@ def measure(size: str, folder: Path, repeats: int) -> None:
           f"{SAVE_EVERY}, keep {KEEP_LAST}) {(full + kept * weights) / 1e9:.2f} GB")
     content = torch.load(last, map_location="cpu", weights_only=True)
     plain = folder / "plain.pt"
-    t_save = _best(lambda: save_checkpoint(last, model, optimizer, scheduler), repeats)
-    t_plain_save = _best(lambda: torch.save(content, plain), repeats)
-    t_read = _best(lambda: read_checkpoint(last), repeats)
-    t_plain_read = _best(lambda: torch.load(last, map_location="cpu", weights_only=True), repeats)
+    t_save = best_of(lambda: save_checkpoint(last, model, optimizer, scheduler), repeats)
+    t_plain_save = best_of(lambda: torch.save(content, plain), repeats)
+    t_read = best_of(lambda: read_checkpoint(last), repeats)
+    t_plain_read = best_of(lambda: torch.load(last, map_location="cpu", weights_only=True), repeats)
     print(f"  save_checkpoint {t_save:.3f} s vs torch.save {t_plain_save:.3f} s ({t_save / t_plain_save:.2f}x); "
           f"read_checkpoint {t_read:.3f} s vs torch.load {t_plain_read:.3f} s ({t_read / t_plain_read:.2f}x)")
     for path in (last, epoch, plain):

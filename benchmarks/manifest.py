@@ -13,11 +13,10 @@ import csv
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
-from _shared import lasot_archive, require
+from _shared import best_of, lasot_archive, require
 
 
 def pytracking_read(seq_dir: Path):  # noqa: ANN201 - mirrors the baseline's return
@@ -37,13 +36,6 @@ def pytracking_read(seq_dir: Path):  # noqa: ANN201 - mirrors the baseline's ret
     return bbox, visible
 
 
-def best_of(fn, repeat: int) -> float:  # noqa: ANN001
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
 
 
 FRESH_LOAD = """

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-from _shared import lasot_archive
+from _shared import best_of, lasot_archive
 
 from uoht_data.layouts import lasot_from_annotation_archive
 from uoht_data.manifest import schema
@@ -74,13 +74,6 @@ def paper_scale_manifest() -> Manifest:
     return Manifest(WORK, info, schema.conform(rows, schema.SEQUENCES))
 
 
-def best_of(fn, repeats: int = 3) -> float:  # noqa: ANN001 - any zero-argument callable
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def vectorised_rate(sampler: HybridSampler) -> tuple[float, float]:
