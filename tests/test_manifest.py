@@ -111,3 +111,17 @@ def test_cli_os_error_is_one_line(tmp_path: Path) -> None:
     assert done.returncode == 2
     assert "Not a directory" in done.stderr and "Traceback" not in done.stderr
 
+
+
+def test_loading_and_indexing_a_manifest_imports_neither_pandas_nor_torch(tmp_path: Path) -> None:
+    """The load checks stay in Arrow and numpy (a pyarrow scalar from a Python value would import pandas)."""
+    for k in range(3):
+        write_lasot_sequence(tmp_path / "a", f"bird-{k + 1}", np.tile([5, 5, 10, 10], (30, 1)))
+    spec = write_spec(tmp_path / "spec.toml", f'[[sources]]\nkind = "lasot"\nroot = "{tmp_path / "a"}"\n'
+                      'split = "all"\nverify_images = false\n')
+    build_manifest(load_spec(spec), tmp_path / "m")
+    code = ("import sys; from uoht_data import HybridSampler, load_manifest; "
+            f"HybridSampler(load_manifest({str(tmp_path / 'm')!r}), num_samples=100); "
+            "print('pandas' in sys.modules, 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "False"]

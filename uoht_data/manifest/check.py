@@ -152,13 +152,18 @@ def check_sequences(sequences: pa.Table, info: dict, root: Path) -> dict[str, np
     visible = to_numpy(sequences.column("num_visible")).astype(np.int64)
     start = to_numpy(sequences.column("frame_start")).astype(np.int64)
     _check_values(sequences, frames, visible, path)
-    sources = sequences.column("source")  # compared in Arrow: np.unique over 1M Python strings takes ~0.5 s
-    unknown = sorted(set(pc.unique(sources).to_pylist()) - set(info["sources"]))
+    # One dictionary encoding in Arrow, then integer codes in numpy: np.unique over 1M Python strings takes ~0.5 s,
+    # and comparing the column with a Python str scalar makes pyarrow import pandas (~0.2 s).
+    column = sequences.column("source")
+    encoded = pc.dictionary_encode(column.combine_chunks() if column.num_chunks != 1 else column.chunk(0))
+    names = encoded.dictionary.to_pylist()
+    unknown = sorted(set(names) - set(info["sources"]))
     if unknown:
         raise ManifestError(f"source {unknown[0]!r} is not in manifest.json", path)
+    codes = to_numpy(encoded.indices).astype(np.int64)  # "source" has no nulls (checked above)
     masks: dict[str, np.ndarray] = {}
     for name, entry in info["sources"].items():
-        mask = to_numpy(pc.fill_null(pc.equal(sources, name), False))
+        mask = codes == names.index(name) if name in names else np.zeros(len(codes), dtype=bool)
         counts = frames[mask]
         if int(mask.sum()) != entry["sequences"]:
             raise ManifestError(f"source {name!r} has {int(mask.sum())} sequence rows, manifest.json says "
