@@ -27,11 +27,12 @@ from uoht_data.evaluation.synthetic import write_lookalike_benchmark
 @pytest.mark.slow
 def test_demo_writes_every_artefact(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    # 20 steps are 10 epochs of 2; a 0.6 s cap stops training after the first epoch, and the demo says so.
-    result = CliRunner().invoke(app, ["demo", "--out", str(out), "--steps", "20", "--minutes", "0.01"],
+    # 20 steps are 10 epochs of 2; a cap of 60 microseconds has always run out when the first epoch ends (the
+    # budget is checked after each epoch), so training stops there on any machine, and the demo says so.
+    result = CliRunner().invoke(app, ["demo", "--out", str(out), "--steps", "20", "--minutes", "0.000001"],
                                 env={**os.environ, "COLUMNS": "200"})
     assert result.exit_code == 0, result.output
-    assert "training stopped early by --minutes 0.01: 2 of 20 steps" in result.output
+    assert "training stopped early by --minutes 1e-06: 2 of 20 steps" in result.output
     for recipe, sources in (("ostrack", ["lasot", "got10k", "coco"]), ("uoht", ["lasot", "got10k", "coco", "ruod"])):
         manifest = load_manifest(out / "manifests" / recipe)
         assert sorted(set(manifest.column("source"))) == sorted(sources)

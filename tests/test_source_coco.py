@@ -385,3 +385,16 @@ def test_files_with_a_bad_annotation_take_the_standard_path(tmp_path: Path, bad:
     _, fast, slow, rejects = _columns_of(path)
     assert fast is None and len(slow.ids) == 1
     assert len(rejects) == 1 and rejects[0].reason.startswith("annotations[1]: ")
+
+
+@pytest.mark.parametrize(("key", "value"), [("iscrowd", 2**63), ("id", 2**64), ("category_id", -(2**70))])
+def test_integers_beyond_int64_are_one_reject_each(tmp_path: Path, key: str, value: int) -> None:
+    """Found by the property test: an id or flag past int64 was an OverflowError traceback, not a reject."""
+    annotations = [{"id": 101, "file_name": "a.jpg", "bbox": [1.5, 2, 10, 20], "category_id": 1},
+                   {"id": 7, "file_name": "a.jpg", "bbox": [0, 0, 5, 5], "category_id": 18}]
+    annotations[1][key] = value
+    _write_coco(tmp_path / "coco", annotations=annotations)
+    m = _build(tmp_path, tmp_path / "coco")
+    assert len(m) == 1
+    reasons = m.rejects.column("reason").to_pylist()
+    assert len(reasons) == 1 and reasons[0].startswith(f"annotations[1]: {key!r} ")

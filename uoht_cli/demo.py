@@ -14,7 +14,7 @@ def demo_command(
         "runs/demo"),
     steps: Annotated[int, typer.Option(min=1, help="Training steps (batch 8): a fixed count makes the report's "
                                                    "numbers the same on every run.")] = DEFAULT_STEPS,
-    minutes: Annotated[float | None, typer.Option(min=0.01, help="Upper bound on training time (wall clock): stops "
+    minutes: Annotated[float | None, typer.Option(help="Upper bound on training time (wall clock): stops "
                                                                  "early, after an epoch, and the report says so.")
                        ] = None,
     seed: Annotated[int, typer.Option(min=0, help="Seed of the synthetic data, sampling and training.")] = 0,

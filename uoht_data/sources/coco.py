@@ -257,7 +257,10 @@ def _try_columns(entries: list) -> _Annotations | None:
         return None
     if len(np.unique(ints[:, 0])) != n:
         return None
-    skipped = np.array(flags, dtype=np.int64).reshape(2, n).any(axis=0)
+    try:
+        skipped = np.array(flags, dtype=np.int64).reshape(2, n).any(axis=0)
+    except OverflowError:  # a flag beyond int64: the per-entry pass names it
+        return None
     return _Annotations(ints[:, 0], ints[:, 1], ints[:, 2], xywh, skipped)
 
 

@@ -320,7 +320,7 @@ class _Run:
         deadline = None if config.max_minutes is None else time.monotonic() + 60 * config.max_minutes
         try:
             with StopOnSignal() as stop:
-                while self.epoch <= config.epochs and not interrupted and not self._past(deadline):
+                while self.epoch <= config.epochs and not interrupted:
                     interrupted = self._epoch(stop, metrics, bar)
                     if self.batches_done < self.steps_per_epoch:  # stopped by a signal inside the epoch
                         self.save(out / "last.pt", complete=False)
@@ -334,6 +334,8 @@ class _Run:
                     last_done = self.epoch
                     self.epoch += 1
                     self.batches_done = 0
+                    if self._past(deadline):  # checked after an epoch: a run always trains at least one
+                        break
         finally:
             if bar is not None:
                 bar.stop()
