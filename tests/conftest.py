@@ -1,6 +1,7 @@
 """Shared test helpers: spec writing and the CLI runner."""
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -35,3 +36,14 @@ def one_source_spec(tmp_path: Path, kind: str, root: Path, **keys: object) -> Pa
     path = tmp_path / "spec.toml"
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """torch on one thread for the test (training tests compare losses run to run), restored afterwards."""
+    import torch
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -40,12 +40,7 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_scene(tmp_path_factory.mktemp("scene")).parent
 
 
-@pytest.fixture(autouse=True)
-def one_thread() -> None:
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest: torch on one thread, as a CPU run
 
 
 @pytest.fixture(scope="module")
