@@ -287,3 +287,11 @@ def test_results_go_to_stdout_and_every_writing_command_says_what_it_wrote(world
     sheet = tmp_path / "p.png"
     preview = runner.invoke(app, ["preview-pairs", str(world.manifest), "--out", str(sheet), "-n", "2"])
     assert preview.exit_code == 0 and preview.stdout.startswith(f"wrote {sheet}: 2 pairs")
+
+
+def test_literal_makes_one_printable_line_of_any_text() -> None:
+    from uoht_cli.output import literal
+
+    name = b"seq\xff[/b]\nnext".decode("utf-8", "surrogateescape")  # as os.listdir returns a non-UTF-8 name
+    assert literal(name) == "seq\\xff[/b]\\nnext"
+    assert literal("json \ud800 NUL \x00") == "json \\ud800 NUL \\x00"

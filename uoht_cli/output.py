@@ -23,6 +23,7 @@ from rich.table import Table
 from rich.text import Text
 
 from uoht_data.errors import CheckFailed, UohtError
+from uoht_data.names import printable
 
 EXIT_OK = 0
 EXIT_CHECK_FAILED = 1
@@ -36,11 +37,7 @@ _WORKER_PREAMBLE = re.compile(r"^Caught \w+ in DataLoader worker process (\d+)\.
 
 def literal(text: str) -> str:
     """`text` as one printable line: control characters as escapes, undecodable file-name bytes as `\\xNN`."""
-    try:  # a non-UTF-8 file name arrives as surrogate escapes; show its original bytes
-        text = text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
-    except UnicodeEncodeError:  # a lone surrogate that is not a file-name byte
-        text = text.encode("utf-8", "backslashreplace").decode("utf-8")
-    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), printable(text))
 
 
 def error_message(exc: BaseException) -> str:

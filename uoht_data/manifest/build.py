@@ -17,8 +17,9 @@ from uoht_data.domain import assign_domains, read_overrides
 from uoht_data.errors import CheckFailed, SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
+from uoht_data.names import printable
 from uoht_data.sources import LAYOUTS, READERS, Reject, ScanOptions, SourceScan
-from uoht_data.sources._common import QUOTE_LIMIT, printable
+from uoht_data.sources._common import QUOTE_LIMIT
 from uoht_data.spec import SourceSpec, Spec
 
 

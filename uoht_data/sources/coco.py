@@ -28,7 +28,8 @@ import pyarrow.compute as pc
 from pycocotools.coco import COCO
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, is_utf8, printable, quote, visible_from_box
+from uoht_data.names import is_utf8, printable
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, quote, visible_from_box
 from uoht_data.sources._frames import image_size
 from uoht_data.spec import SourceSpec
 

@@ -11,16 +11,8 @@ from importlib import resources
 from pathlib import Path
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import (
-    Reject,
-    ScanOptions,
-    SourceScan,
-    VideoSequence,
-    is_utf8,
-    printable,
-    video_scan,
-    visible_from_box,
-)
+from uoht_data.names import is_utf8, printable
+from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
 from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._text import read_box_files, read_flags
 from uoht_data.spec import SourceSpec

@@ -12,14 +12,13 @@ import re
 from pathlib import Path
 
 from uoht_data.errors import SourceError
+from uoht_data.names import is_utf8, printable
 from uoht_data.sources._common import (
     Reject,
     ScanOptions,
     SourceScan,
     VideoSequence,
     escape_template,
-    is_utf8,
-    printable,
     video_scan,
     visible_from_box,
 )
