@@ -90,12 +90,17 @@ class CropWindow:
 
 def _affine(side: float, out_size: int, cx: float, cy: float, hflip: bool, angle: float, reduce: int) -> np.ndarray:
     """Source (decoded 1/reduce) -> crop: scale out/side about (cx, cy) to the crop centre, mirrored, then turned."""
+    # In scalars, not numpy 2x2 products: a pair builds ~4 of these, and small numpy arrays cost ~30 us each.
     theta = math.radians(angle)
-    c, s = math.cos(theta), math.sin(theta)
-    # y points down, so [[c, s], [-s, c]] turns counter-clockwise on screen (OpenCV's getRotationMatrix2D).
-    linear = (out_size / side) * np.array([[c, s], [-s, c]]) @ np.diag([-1.0 if hflip else 1.0, 1.0])
-    offset = 0.5 * out_size - linear @ np.array([cx, cy])
-    return np.concatenate([linear * reduce, offset[:, None]], axis=1)
+    scale = out_size / side
+    c, s = scale * math.cos(theta), scale * math.sin(theta)
+    mirror = -1.0 if hflip else 1.0
+    # y points down, so [[c, s], [-s, c]] turns counter-clockwise on screen (OpenCV's getRotationMatrix2D);
+    # the mirror negates the first column.
+    a, b, d, e = c * mirror, s, -s * mirror, c
+    half = 0.5 * out_size
+    return np.array([[a * reduce, b * reduce, half - (a * cx + b * cy)],
+                     [d * reduce, e * reduce, half - (d * cx + e * cy)]])
 
 
 def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
@@ -216,14 +221,14 @@ def transform_box(box: np.ndarray, matrix: np.ndarray, rotated_box: str = "ellip
 def padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -> np.ndarray:
     """(out_size, out_size) bool, True where a crop pixel's centre falls outside the source image (padding)."""
     linear, offset = matrix[:, :2], matrix[:, 2]
-    inverse = np.linalg.inv(linear)
-    source_offset = -inverse @ offset
     centres = np.arange(out_size, dtype=np.float64) + 0.5
     height, width = image_hw
-    if inverse[0, 1] == 0 and inverse[1, 0] == 0:  # no rotation: outside columns | outside rows
-        xs = inverse[0, 0] * centres + source_offset[0]
-        ys = inverse[1, 1] * centres + source_offset[1]
+    if linear[0, 1] == 0 and linear[1, 0] == 0:  # no rotation: outside columns | outside rows, no 2x2 inverse
+        xs = (centres - offset[0]) / linear[0, 0]
+        ys = (centres - offset[1]) / linear[1, 1]
         return np.logical_or.outer((ys < 0) | (ys >= height), (xs < 0) | (xs >= width))
+    inverse = np.linalg.inv(linear)
+    source_offset = -inverse @ offset
     mask = np.zeros((out_size, out_size), dtype=bool)
     for axis, limit in ((0, width), (1, height)):
         coord = inverse[axis, 0] * centres[None, :] + inverse[axis, 1] * centres[:, None] + source_offset[axis]

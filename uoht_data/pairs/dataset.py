@@ -214,11 +214,16 @@ class PairDataset(Dataset):
     def _to_tensor(self, crop: np.ndarray, brightness: float) -> torch.Tensor:
         """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std.
 
-        All three steps are one 256-entry lookup table per channel (`cv2.LUT`), a single pass over the crop.
+        All three steps are one 256-entry lookup table per channel (`cv2.LUT`), each plane written straight into
+        the (3, H, W) tensor: one pass over the crop and no HWC -> CHW copy (half the time of a 3-channel LUT and
+        a transpose).
         """
         levels = np.minimum(np.arange(256, dtype=np.float32) * np.float32(brightness), 255.0)
-        lut = ((levels[:, None] - self._mean255) * self._inv_std255).reshape(256, 1, 3)
-        return torch.from_numpy(np.ascontiguousarray(cv2.LUT(crop, lut).transpose(2, 0, 1)))
+        luts = ((levels[:, None] - self._mean255) * self._inv_std255).T.copy()  # (3, 256), one row per channel
+        out = np.empty((3, *crop.shape[:2]), dtype=np.float32)
+        for channel, plane in enumerate(cv2.split(crop)):
+            cv2.LUT(plane, luts[channel], dst=out[channel])
+        return torch.from_numpy(out)
 
 
 def causal_frames(shown: np.ndarray, num_frames: int, max_gap: int, gap_increase: int,
