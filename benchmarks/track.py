@@ -9,6 +9,11 @@ change the cost; an untrained tracker trips MBPP's motion gate often, which is M
 Figures: CPU ms/frame and frames/s (the run of --repeats with the least CPU time; wall time beside it),
 onnxruntime / torch, MBPP's share of the frame time.
 Goals: onnxruntime >= 1.5x torch eager for base; MBPP <= 2 % of the frame time.
+Why base misses the first goal, measured in the same run: onnxruntime's own per-op profile of the fp32 graph (the
+share of kernel time in Gemm / MatMul and the GFLOP/s those reach, from their shapes: one core's FMA peak bounds
+both backends), and the forward alone after onnxruntime's dynamic int8 quantisation (`quantize_dynamic`, uint8
+weights and activations), which uoht does not ship: it is timed here only to show how far reduced precision goes
+on this CPU, beside its max abs difference from torch's maps.
 """
 
 import os
@@ -17,6 +22,8 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -28,7 +35,7 @@ import torch  # noqa: E402
 from uoht_data.evaluation.synthetic import draw_fish, underwater_background  # noqa: E402
 from uoht_data.mbpp import MBPPConfig, MotionPostProcessor  # noqa: E402
 from uoht_data.tracker.checkpoint import save_checkpoint  # noqa: E402
-from uoht_data.tracker.export import OnnxForward, export_onnx  # noqa: E402
+from uoht_data.tracker.export import INPUT_NAMES, OnnxForward, TrackingForward, check_inputs, export_onnx  # noqa: E402
 from uoht_data.tracker.inference import Tracker  # noqa: E402
 from uoht_data.tracker.model import create_tracker  # noqa: E402
 from uoht_data.tracker.step import mbpp_box, tracking_params  # noqa: E402
@@ -90,6 +97,58 @@ def mbpp_cpu_seconds(onnx: Path, images: list[np.ndarray], box: tuple[float, ...
     return (time.process_time() - start) / (replays * len(steps))
 
 
+def gemm_profile(onnx: Path, inputs: dict[str, np.ndarray], runs: int = 3) -> tuple[float, float]:
+    """(share of onnxruntime's kernel time in matrix products, their GFLOP/s) over `runs` forwards on one thread,
+    from onnxruntime's profiler (each node's kernel time and input shapes)."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads, options.inter_op_num_threads = 1, 1
+    options.enable_profiling = True
+    options.profile_file_prefix = str(onnx.with_suffix(""))
+    session = ort.InferenceSession(str(onnx), options, providers=["CPUExecutionProvider"])
+    for _ in range(runs):
+        session.run(None, inputs)
+    events = json.loads(Path(session.end_profiling()).read_text())
+    total = products = flops = 0.0
+    for event in events:
+        if event.get("cat") != "Node" or not event["name"].endswith("_kernel_time"):
+            continue
+        total += event["dur"]
+        if event["args"]["op_name"] in ("Gemm", "MatMul", "FusedMatMul"):
+            products += event["dur"]
+            # shapes are [{"float": [dims]}, ...]; the inner size K = |A| / |out without its last axis|, whether or
+            # not A is transposed
+            a = next(iter(event["args"]["input_type_shape"][0].values()))
+            out = next(iter(event["args"]["output_type_shape"][0].values()))
+            flops += 2 * float(np.prod(out)) * float(np.prod(a)) / float(np.prod(out[:-1]))
+    return products / total, flops / (products * 1e-6) / 1e9
+
+
+def int8_forward(onnx: Path, inputs: dict[str, np.ndarray], expected: list[np.ndarray], repeats: int = 3
+                 ) -> tuple[float, float, float]:
+    """(fp32 CPU seconds, int8 CPU seconds, int8 max abs difference from `expected`) of the forward alone, best of
+    `repeats`, the int8 graph made by onnxruntime's `quantize_dynamic` (uint8 weights: no saturation on AVX2)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    quantised = onnx.with_suffix(".int8.onnx")
+    logging.disable(logging.WARNING)  # it advises a pre-processing pass, on the root logger
+    quantize_dynamic(onnx, quantised, weight_type=QuantType.QUInt8)
+    logging.disable(logging.NOTSET)
+    times, worst = [], 0.0
+    for path in (onnx, quantised):
+        forward = OnnxForward.from_file(path, threads=1)
+        maps = forward.session.run(None, inputs)
+        best = float("inf")
+        for _ in range(repeats):
+            cpu = time.process_time()
+            forward.session.run(None, inputs)
+            best = min(best, time.process_time() - cpu)
+        times.append(best)
+        worst = max(float(np.abs(m - e).max()) for m, e in zip(maps, expected, strict=True))
+    return times[0], times[1], worst
+
+
 def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repeats: int, folder: Path) -> None:
     torch.manual_seed(0)
     model = create_tracker(size)
@@ -114,6 +173,15 @@ def bench_size(size: str, images: list[np.ndarray], box: tuple[float, ...], repe
     print(f"  MBPP: {1000 * mbpp:.3f} ms/frame CPU = {100 * mbpp / with_mbpp:.2f} % of the frame (goal <= 2 %); "
           f"in-loop wall timer {100 * mbpp_wall / wall:.2f} % (counts other processes' turns); "
           f"whole-frame CPU with / without MBPP {100 * (with_mbpp - ort) / ort:+.1f} %")
+    inputs = {name: tensor.numpy() for name, tensor in zip(INPUT_NAMES, check_inputs(model.cfg), strict=True)}
+    share, gflops = gemm_profile(report.path, inputs)
+    print(f"  onnxruntime fp32 profile: matrix products {100 * share:.1f} % of kernel time at {gflops:.0f} GFLOP/s "
+          "(one core)")
+    with torch.inference_mode():
+        expected = [m.numpy() for m in TrackingForward(model)(*check_inputs(model.cfg))]
+    fp32, int8, worst = int8_forward(report.path, inputs, expected)
+    print(f"  forward alone, onnxruntime fp32 {1000 * fp32:.1f} ms vs dynamic int8 {1000 * int8:.1f} ms = "
+          f"{fp32 / int8:.2f}x; int8 max abs difference from torch {worst:.3g} (not shipped)")
 
 
 def main() -> None:
