@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import write_spec
+from conftest import parquet_tables, six_sources, write_spec
 
 from uoht_data.errors import ManifestError, SourceError
 from uoht_data.layouts import write_lasot_sequence
+from uoht_data.manifest import schema
 from uoht_data.manifest.build import StrictBuildError, build_manifest
 from uoht_data.manifest.load import load_manifest
 from uoht_data.spec import load_spec
@@ -125,3 +126,17 @@ def test_loading_and_indexing_a_manifest_imports_neither_pandas_nor_torch(tmp_pa
             "print('pandas' in sys.modules, 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False"]
+
+
+def test_a_process_pool_build_writes_the_in_process_tables_row_for_row(tmp_path: Path) -> None:
+    """--workers 2: every source cut into shards read by a process pool (one sequence or image list per shard here,
+    some shards rejected whole), assembled into the tables --workers 1 writes in one shard per source."""
+    spec = load_spec(six_sources(tmp_path / "data"))
+    one = build_manifest(spec, tmp_path / "one", workers=1)
+    pool = build_manifest(spec, tmp_path / "pool", workers=2)
+    assert pool.summaries == one.summaries and [s.sequences for s in one.summaries] == [1, 2, 3, 2, 3, 2]
+    assert pool.rejects.equals(one.rejects) and one.rejects.num_rows >= 6
+    expected, got = parquet_tables(tmp_path / "one"), parquet_tables(tmp_path / "pool")
+    assert sorted(got) == sorted(expected) and len(expected) == 8 and schema.REJECTS_FILE in got
+    for name, table in expected.items():
+        assert got[name].equals(table), name

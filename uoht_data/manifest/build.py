@@ -1,10 +1,14 @@
 """`build_manifest`: read every source of a spec and write the Parquet manifest atomically."""
 
 import json
+import multiprocessing
 import shutil
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -13,14 +17,16 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from uoht_data import __version__
+from uoht_data._arrow import to_numpy
 from uoht_data.domain import assign_domains, read_overrides
 from uoht_data.errors import CheckFailed, SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
 from uoht_data.names import printable
-from uoht_data.sources import LAYOUTS, READERS, Reject, ScanOptions, SourceScan
+from uoht_data.sources import LAYOUTS, READERS, Plan, Reject, ScanOptions, ShardMap, SourceScan, submit
 from uoht_data.sources._common import QUOTE_LIMIT
 from uoht_data.spec import SourceSpec, Spec
+from uoht_data.workers import ensure_short_socket_dir
 
 
 @dataclass(frozen=True)
@@ -57,6 +63,7 @@ class StrictBuildError(CheckFailed):
 
 
 OnSource = Callable[[SourceSpec], ScanOptions]
+SHARDS_PER_WORKER = 4  # shards per source and pool process: small enough to balance sources of unequal size
 
 
 def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: int = 1,
@@ -66,33 +73,32 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
 
     The output is written to a hidden folder beside `out` and renamed into place, so a failed or killed build
     leaves an earlier manifest at `out` untouched. With `strict`, any reject raises `StrictBuildError` and
-    nothing is written. A source that cannot be read at all raises `SourceError`. An existing `out` is replaced
+    nothing is installed. A source that cannot be read at all raises `SourceError`. An existing `out` is replaced
     only when it is a uoht manifest or an empty folder (else `ManifestError`); leftovers of killed builds of `out`
     are recovered first (`uoht_data.manifest.install`). `use_exchange` = False forces the two-rename swap used
-    where renameat2 is missing; `on_step` is called after each step of the final swap (the crash tests kill there).
-    `engine` "ray" reads the sources as Ray tasks (`uoht_data.manifest.ray_engine`, cluster at `address`; `on_source`
-    is not called, progress stays on the nodes); everything after the scan runs here, as with "local".
+    where renameat2 is missing; `on_step` is called after each step: `planned <source>` and `scanned <source>`
+    (the benchmarks time the stages by them), `written`, then the final swap's (the crash tests kill there).
+
+    Every reader plans its source here (lists its sequences, cuts them into shards) and the engine reads the
+    shards: with `workers` 1 in this process, one shard per source; with more, on a pool of `workers` processes
+    created for this build, `SHARDS_PER_WORKER` shards per source and process, all sources' shards submitted before
+    any is awaited; `engine` "ray" as Ray tasks (`uoht_data.manifest.ray_engine`, cluster at `address`). The
+    shards are assembled in spec order here, so the tables are the same row for row whichever engine ran them.
+    `workers` is also the thread count of the image checks inside a shard and of the Parquet writes.
     """
     out = Path(out).absolute()
     recovered = tuple(recover(out))
     check_replaceable(out)
-    scans: list[tuple[SourceSpec, SourceScan]] = []
-    for source, raw in zip(spec.sources, _scan_sources(spec, workers, on_source, engine, address), strict=True):
-        scan = _finish_source(source, raw)
-        if not scan.sequences.num_rows and not source.allow_empty:
-            raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
-                              f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
-                              "allow_empty = true in the spec to build it anyway", source.root)
-        scans.append((source, scan))
-    rejects = _rejects_table(scans)
-    if strict and rejects.num_rows:
-        raise StrictBuildError(rejects, spec.path)
-    summaries = tuple(_summary(source, scan) for source, scan in scans)
+    step = on_step or (lambda _: None)
     tmp = temp_path(out)
     try:
         tmp.mkdir(parents=True)
+        scans = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step)
+        rejects = _rejects_table(scans)
+        if strict and rejects.num_rows:
+            raise StrictBuildError(rejects, spec.path)
+        summaries = tuple(_summary(source, scan) for source, scan in scans)
         _write(tmp, spec, scans, rejects, summaries)
-        step = on_step or (lambda _: None)
         step("written")
         install(tmp, out, use_exchange=use_exchange, on_step=step)
     finally:
@@ -101,18 +107,73 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     return BuildResult(out=out, summaries=summaries, rejects=rejects, recovered=recovered)
 
 
-def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, engine: str, address: str | None
-                  ) -> Iterator[SourceScan]:
-    """Each source's reader output, in spec order: one after the other here, or as Ray tasks."""
-    if engine == "ray":
-        from uoht_data.manifest.ray_engine import scan_sources  # Ray is imported only for this engine
+def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: OnSource | None, engine: str,
+                           address: str | None, step: OnStep) -> list[tuple[SourceSpec, SourceScan]]:
+    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on a writer thread
+    when `workers` > 1: pyarrow writes without the GIL, beside the next source's assembly); the scans are returned
+    without their frames, which are freed once written (the build never holds all sources' frames at once)."""
+    scans: list[tuple[SourceSpec, SourceScan]] = []
+    with _shard_map(engine, workers, address) as (shard_map, shards), ThreadPoolExecutor(max(1, workers - 1)) as writer:
+        writes = []
+        for source, raw in zip(spec.sources, _scan_sources(spec, workers, on_source, shard_map, shards, step),
+                               strict=True):
+            scan = _finish_source(source, raw)
+            del raw
+            if not scan.sequences.num_rows and not source.allow_empty:
+                raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
+                                  f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
+                                  "allow_empty = true in the spec to build it anyway", source.root)
+            if workers > 1:
+                writes.append(writer.submit(_write_frames, folder, source, scan.frames))
+            else:
+                _write_frames(folder, source, scan.frames)
+            scans.append((source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects)))
+            del scan
+        for write in writes:
+            write.result()
+    return scans
 
-        yield from scan_sources(spec.sources, workers, address)
-    elif engine == "local":
-        for source in spec.sources:
-            yield READERS[source.kind](source, on_source(source) if on_source else ScanOptions(workers=workers))
-    else:
+
+def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_map: ShardMap, shards: int,
+                  step: OnStep) -> Iterator[SourceScan]:
+    """Each source's scan, in spec order: every source is planned and its shards handed to `shard_map` first, then
+    the shards' results are assembled source by source."""
+    pending: deque[tuple[Plan, Iterator[object]]] = deque()
+    for source in spec.sources:
+        options = replace(on_source(source) if on_source else ScanOptions(workers=workers), map=shard_map,
+                          shards=shards)
+        plan = READERS[source.kind](source, options)
+        pending.append((plan, submit(plan, options)))
+        step(f"planned {source.name}")
+    for source in spec.sources:
+        plan, results = pending.popleft()
+        scan = plan.assemble(list(results))
+        del plan, results  # the shards' results: not held while later sources are assembled
+        step(f"scanned {source.name}")
+        yield scan
+
+
+@contextmanager
+def _shard_map(engine: str, workers: int, address: str | None) -> Iterator[tuple[ShardMap, int]]:
+    """(how shards are read, how many shards a source is cut into) for `engine`, open for one build."""
+    if engine == "ray":
+        from uoht_data.manifest.ray_engine import ray_shard_map  # Ray is imported only for this engine
+
+        with ray_shard_map(address) as mapped:
+            yield mapped
+    elif engine != "local":
         raise UohtError(f"unknown build engine {engine!r} (expected 'local' or 'ray')")
+    elif workers <= 1:
+        yield map, 1
+    else:
+        # Processes, not threads: the per-file Python work of the readers holds the GIL. Not plain fork: pyarrow's
+        # threads may hold locks at the fork. The pool's results come back pickled, in shard order.
+        ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        try:
+            yield pool.map, workers * SHARDS_PER_WORKER
+        finally:
+            pool.shutdown(cancel_futures=True)  # after an error, shards not yet started are not read
 
 
 def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
@@ -137,7 +198,7 @@ def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
     domains = assign_domains(source.kind, source.domain, seqs.column("class_name").combine_chunks(),
                              seqs.column("sequence").combine_chunks(), source.underwater_classes, overrides)
     counts = seqs.column("num_frames").to_numpy().astype(np.int64)
-    seqs = seqs.append_column("source", pa.array([source.name] * seqs.num_rows, pa.string()))
+    seqs = seqs.append_column("source", pa.repeat(pa.scalar(source.name, pa.string()), seqs.num_rows))
     seqs = seqs.append_column("domain", domains)
     seqs = seqs.append_column("frame_start", pa.array(np.cumsum(counts) - counts, pa.int64()))
     return SourceScan(sequences=schema.conform(seqs, schema.SEQUENCES),
@@ -145,12 +206,16 @@ def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
 
 
 def _later_duplicates(names: pa.ChunkedArray) -> np.ndarray:
-    """True for every occurrence of a sequence id after its first."""
-    values = names.to_numpy(zero_copy_only=False)
-    _, first = np.unique(values, return_index=True)
-    duplicate = np.ones(len(values), dtype=bool)
-    duplicate[first] = False
-    return duplicate
+    """True for every occurrence of a sequence id after its first.
+
+    On dictionary codes, which Arrow assigns in order of first appearance: an id is new exactly where its code
+    exceeds every earlier one (no Python string per row: 860k COCO ids).
+    """
+    codes = to_numpy(pc.dictionary_encode(names.combine_chunks()).indices)
+    if not len(codes):
+        return np.zeros(0, dtype=bool)
+    seen = np.maximum.accumulate(codes)
+    return np.concatenate([[False], codes[1:] <= seen[:-1]])
 
 
 def _rejects_table(scans: list[tuple[SourceSpec, SourceScan]]) -> pa.Table:
@@ -177,18 +242,22 @@ def _summary(source: SourceSpec, scan: SourceScan) -> SourceSummary:
                          visible=int(pc.sum(seqs.column("num_visible")).as_py() or 0), rejects=len(scan.rejects))
 
 
+def _write_frames(folder: Path, source: SourceSpec, frames: pa.Table) -> None:
+    """One source's frames partition."""
+    path = folder / schema.frames_file(source.name)
+    path.parent.mkdir(parents=True)
+    # Dictionary encoding only for the repeated sequence names. Float boxes: BYTE_STREAM_SPLIT + zstd, ~30 % faster
+    # to write and ~10 % smaller than plain + zstd (measured on the 3.5M LaSOT rows).
+    pq.write_table(frames, path, compression="zstd", use_dictionary=["sequence"],
+                   column_encoding={c: "BYTE_STREAM_SPLIT" for c in ("x", "y", "w", "h")},
+                   write_statistics=["sequence", "frame"])
+
+
 def _write(folder: Path, spec: Spec, scans: list[tuple[SourceSpec, SourceScan]], rejects: pa.Table,
            summaries: tuple[SourceSummary, ...]) -> None:
+    """Everything but the frames (written as each source is scanned): sequences, rejects, manifest.json."""
     sequences = pa.concat_tables([scan.sequences for _, scan in scans])
     pq.write_table(sequences, folder / schema.SEQUENCES_FILE, compression="zstd")
-    for source, scan in scans:
-        path = folder / schema.frames_file(source.name)
-        path.parent.mkdir(parents=True)
-        # Dictionary encoding only for the repeated sequence names. Float boxes: BYTE_STREAM_SPLIT + zstd, ~30 % faster
-        # to write and ~10 % smaller than plain + zstd (measured on the 3.5M LaSOT rows).
-        pq.write_table(scan.frames, path, compression="zstd", use_dictionary=["sequence"],
-                       column_encoding={c: "BYTE_STREAM_SPLIT" for c in ("x", "y", "w", "h")},
-                       write_statistics=["sequence", "frame"])
     pq.write_table(rejects, folder / schema.REJECTS_FILE, compression="zstd")
     info = {
         "format": schema.FORMAT_MARKER,

@@ -1,25 +1,30 @@
-"""`--engine ray`: each source of a spec is read by one Ray task, on whichever node of the cluster has a free CPU.
+"""`--engine ray`: the shards of every source (runs of sequence folders, chunks of a COCO image list) are read as Ray
+tasks, on whichever node of the cluster has a free CPU.
 
-Only this module imports Ray (the `[ray]` extra), and only when the engine is asked for. A task runs the same reader
-as the local engine (`READERS[kind](source, ScanOptions(workers))`) and returns its `SourceScan` (Arrow tables and
-rejects) to the driver, which does everything after the scan exactly as the local engine does (duplicate and
-escaping-path checks, domains, the write aside and the swap into place), so the tables are the local engine's row
-for row. The unit of work is a whole source: sources run in parallel, a single source on one node (its
-`--workers` threads). Every node must see the source roots at the same paths (shared storage) and have uoht
+Only this module imports Ray (the `[ray]` extra), and only when the engine is asked for. The driver plans each
+source as the local engine does (lists its sequences; decodes a COCO-format JSON) and hands its shards to Ray,
+one task each (one CPU; image checks inside a task on `--workers` threads); a task runs the reader's own per-shard
+function and returns its result (Arrow tables, image sizes, rejects) through Ray's object store. The driver
+assembles the results in shard order and does everything after the scan exactly as the local engine does
+(duplicate and escaping-path checks, domains, the write aside and the swap into place), so the tables are the
+local engine's row for row. Every node must see the source roots at the same paths (shared storage) and have uoht
 installed.
 """
 
 import os
 import tempfile
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
 
 from uoht_data.errors import SourceError, UohtError
-from uoht_data.sources import READERS, ScanOptions, SourceScan
-from uoht_data.spec import SourceSpec
+from uoht_data.sources import ShardMap
 
 # Ray puts its sockets at <temp>/ray/session_<date>_<time>_<us>_<pid>/sockets/plasma_store: ~70 bytes below <temp>,
 # and a Unix socket path has at most 107 (a job's long TMPDIR on a cluster overflows it).
 _SESSION_PATH = 72
 _SUN_PATH_MAX = 107
+SHARDS_PER_CPU = 2  # shards per source and cluster CPU: enough to keep every CPU busy as sources of unequal size end
 
 
 def local_temp_dir() -> str | None:
@@ -30,17 +35,13 @@ def local_temp_dir() -> str | None:
     return "/tmp/ray"
 
 
-def _scan(source: SourceSpec, workers: int) -> SourceScan:
-    return READERS[source.kind](source, ScanOptions(workers=workers))
-
-
-def scan_sources(sources: tuple[SourceSpec, ...] | list[SourceSpec], workers: int, address: str | None
-                 ) -> list[SourceScan]:
-    """Scan every source as a Ray task (each asking for `workers` CPUs); results in the spec's order.
+@contextmanager
+def ray_shard_map(address: str | None) -> Iterator[tuple[ShardMap, int]]:
+    """(a `ShardMap` running each shard as a Ray task, shards per source) while connected to the cluster.
 
     Connects to the cluster at `address` ("auto": the one `ray start` made on this node; None: a new local
     instance) unless Ray is already initialised in this process, and disconnects afterwards if it connected. A
-    reader's `UohtError` comes back as itself (one line naming the file), the first in spec order.
+    reader's `UohtError` in a task comes back as itself (one line naming the file).
     """
     try:
         import ray
@@ -54,20 +55,31 @@ def scan_sources(sources: tuple[SourceSpec, ...] | list[SourceSpec], workers: in
         except ConnectionError as exc:
             raise UohtError(f"cannot reach the Ray cluster at --address {address}: {exc}") from None
     try:
-        task = ray.remote(_scan).options(num_cpus=max(1, workers))
-        refs = [task.remote(source, workers) for source in sources]
-        scans = []
-        for source, ref in zip(sources, refs, strict=True):
-            try:
-                scans.append(ray.get(ref))
-            except ray.exceptions.RayTaskError as exc:
-                if isinstance(exc.cause, UohtError):
-                    raise exc.cause from None
-                raise SourceError(f"source {source.name!r}: its Ray task failed: {exc.cause!r}", source.root) from None
-        return scans
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        yield _task_map(ray), cpus * SHARDS_PER_CPU
     finally:
         if connect:
             ray.shutdown()
 
 
-__all__ = ["local_temp_dir", "scan_sources"]
+def _task_map(ray: Any) -> ShardMap:  # noqa: ANN401 - the ray module, imported only here
+    """`map` over Ray tasks: every shard submitted at once, results fetched in shard order."""
+
+    def mapped(read: Callable[[Any], Any], shards: list[Any]) -> Iterator[Any]:
+        task = ray.remote(read).options(num_cpus=1)
+        refs = [task.remote(shard) for shard in shards]
+        return (_result(ray, ref) for ref in refs)
+
+    return mapped
+
+
+def _result(ray: Any, ref: Any) -> Any:  # noqa: ANN401
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        if isinstance(exc.cause, UohtError):
+            raise exc.cause from None
+        raise SourceError(f"a shard's Ray task failed: {exc.cause!r}", None) from None
+
+
+__all__ = ["SHARDS_PER_CPU", "local_temp_dir", "ray_shard_map"]

@@ -1,20 +1,21 @@
-"""Dataset readers, one module per official on-disk layout, all with the shape `scan(source, options) -> SourceScan`."""
+"""Dataset readers, one module per official on-disk layout, all with the shape `plan(source, options) -> Plan` (shards,
+a per-shard read, an assemble step: see `_common`) and `scan(source, options) -> SourceScan` (the plan run here)."""
 
 from collections.abc import Callable
 
 from uoht_data.sources import coco, fishextend, got10k, lasot, ruod, trackingnet
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan
+from uoht_data.sources._common import Plan, Reject, ScanOptions, ShardMap, SourceScan, run, submit
 from uoht_data.spec import SourceSpec
 
-Reader = Callable[[SourceSpec, ScanOptions], SourceScan]
+Reader = Callable[[SourceSpec, ScanOptions], Plan]
 
 READERS: dict[str, Reader] = {
-    "lasot": lasot.scan,
-    "got10k": got10k.scan,
-    "trackingnet": trackingnet.scan,
-    "coco": coco.scan,
-    "ruod": ruod.scan,
-    "fishextend": fishextend.scan,
+    "lasot": lasot.plan,
+    "got10k": got10k.plan,
+    "trackingnet": trackingnet.plan,
+    "coco": coco.plan,
+    "ruod": ruod.plan,
+    "fishextend": fishextend.plan,
 }
 
 # The on-disk layout each kind expects, for the error of a source that yields no sequence.
@@ -27,4 +28,4 @@ LAYOUTS: dict[str, str] = {
     "fishextend": "<root>/annotations/<split>.json and <root>/images/",
 }
 
-__all__ = ["LAYOUTS", "READERS", "Reader", "Reject", "ScanOptions", "SourceScan"]
+__all__ = ["LAYOUTS", "READERS", "Plan", "Reader", "Reject", "ScanOptions", "ShardMap", "SourceScan", "run", "submit"]

@@ -1,10 +1,20 @@
-"""The contract every dataset reader follows: `scan(source) -> SourceScan`, plus the shared record types."""
+"""The contract every dataset reader follows, plus the shared record types.
 
-from collections.abc import Callable
+A reader is `plan(source, options) -> Plan`: a cheap step on the driver (list the sequences; for COCO-format sets,
+decode the JSON) that cuts the work into shards, a module-level (picklable) function that reads one shard, and an
+assemble step that puts the shards' results together, in shard order, into the source's `SourceScan`. Who runs the
+shards is the caller's choice, through `ScanOptions.map`: this process (`map`), a process pool's `map` or Ray tasks;
+the tables are the same row for row whichever it is.
+"""
+
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
+
+from uoht_data._arrow import to_numpy
 
 # Per-frame flag columns a reader may fill (null where the dataset has no such annotation).
 FLAG_COLUMNS: dict[str, pa.DataType] = {
@@ -52,15 +62,76 @@ class SourceScan:
 
 
 Progress = Callable[[int], None]  # called with the number of newly processed items
+# `ShardMap(read, shards)`: read(shard) for every shard, results in shard order. All shards are submitted when it is
+# called (a pool's or Ray's map), or read lazily as the results are consumed (the builtin `map`).
+ShardMap = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
 
 
 @dataclass(frozen=True)
 class ScanOptions:
-    """How to run a scan: thread count for file I/O and a progress callback."""
+    """How to run a scan: threads for file I/O inside a shard, how many shards a source is cut into and who reads
+    them (`map`), and progress callbacks (called on the driver, as shards come back)."""
 
     workers: int = 1
     progress: Progress | None = None
     set_total: Callable[[int], None] | None = None
+    shards: int = 1
+    map: ShardMap = map
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A source cut into shards: `read(shard)` (module-level, so that a process or a Ray task can run it) and
+    `assemble(results)` (results in shard order -> the source's scan). `sizes[k]` is shard k's progress count."""
+
+    shards: list[Any]
+    read: Callable[[Any], Any]
+    assemble: Callable[[list[Any]], "SourceScan"]
+    sizes: list[int] = field(default_factory=list)
+
+
+def split(items: list[Any], count: int) -> list[list[Any]]:
+    """`items` cut into at most `count` contiguous runs of near-equal length (none empty; one run when count <= 1)."""
+    count = max(1, min(count, len(items)))
+    bounds = np.linspace(0, len(items), count + 1).round().astype(int)
+    return [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)] if items else []
+
+
+def submit(plan: Plan, options: ScanOptions) -> Iterator[Any]:
+    """Hand the plan's shards to `options.map` now; the returned iterator yields their results in shard order,
+    reporting each shard's size to `options.progress` as it comes back."""
+    results = iter(options.map(plan.read, plan.shards))
+    sizes = plan.sizes or [0] * len(plan.shards)
+
+    def collect() -> Iterator[Any]:
+        for size, result in zip(sizes, results, strict=True):
+            if options.progress and size:
+                options.progress(size)
+            yield result
+
+    return collect()
+
+
+def run(plan: Plan, options: ScanOptions) -> "SourceScan":
+    """Read every shard of `plan` through `options.map` and assemble the source's scan."""
+    return plan.assemble(list(submit(plan, options)))
+
+
+@dataclass(frozen=True)
+class VideoShard:
+    """What reading one shard of a video source gives: the tables of its kept sequences with the rejects found
+    while parsing, and apart from those the rejects of the image checks (a source lists all of its parse rejects
+    first, as a one-shard read does)."""
+
+    scan: SourceScan
+    verify_rejects: list[Reject]
+
+
+def assemble_videos(rejects: list[Reject], shards: list[VideoShard]) -> SourceScan:
+    """One video source's scan from its shards' results (in shard order), after the plan's own `rejects`."""
+    parse = [r for shard in shards for r in shard.scan.rejects]
+    verify = [r for shard in shards for r in shard.verify_rejects]
+    return concat_video_scans([shard.scan for shard in shards], [*rejects, *parse, *verify])
 
 
 def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceScan:
@@ -93,6 +164,32 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
         "frame_base": pa.array([s.frame_base for s in sequences], pa.int32()),
     })
     return SourceScan(sequences=table, frames=pa.table(frames), rejects=rejects)
+
+
+def concat_video_scans(parts: list[SourceScan], rejects: list[Reject]) -> SourceScan:
+    """The tables of shards of one video source (each from `video_scan`), as one `video_scan` of all their sequences
+    makes them: the frames' dictionary codes are offset by the sequences of earlier shards, and a flag column that a
+    shard lacks (it kept no sequence) is filled as `video_scan` fills it, with zeros."""
+    if len(parts) == 1:
+        return SourceScan(parts[0].sequences, parts[0].frames, rejects)
+    if not parts:
+        return video_scan([], rejects)
+    offsets = np.cumsum([0] + [p.sequences.num_rows for p in parts[:-1]]).astype(np.int32)
+    codes = [p.frames.column("sequence").combine_chunks() for p in parts]
+    columns: dict[str, pa.Array | pa.ChunkedArray] = {"sequence": pa.DictionaryArray.from_arrays(
+        pa.array(np.concatenate([to_numpy(c.indices) + offset for c, offset in zip(codes, offsets, strict=True)])),
+        pa.concat_arrays([c.dictionary for c in codes]))}
+    for name in parts[0].frames.column_names[1:]:  # the columns every shard has: frame, x, y, w, h, visible
+        if name not in FLAG_COLUMNS:
+            columns[name] = pa.chunked_array([c for p in parts for c in p.frames.column(name).chunks],
+                                             parts[0].frames.schema.field(name).type)
+    for name, dtype in FLAG_COLUMNS.items():
+        if any(name in p.frames.column_names for p in parts):
+            columns[name] = pa.chunked_array([c for p in parts for c in (
+                p.frames.column(name).chunks if name in p.frames.column_names
+                else [pa.array(np.zeros(p.frames.num_rows, dtype.to_pandas_dtype()))])], dtype)
+    return SourceScan(sequences=pa.concat_tables([p.sequences for p in parts]), frames=pa.table(columns),
+                      rejects=rejects)
 
 
 def _box_column(sequences: list[VideoSequence], k: int) -> np.ndarray:

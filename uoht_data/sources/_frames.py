@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from uoht_data.sources._common import Reject, VideoSequence
+from uoht_data.sources._common import Reject, VideoSequence, VideoShard, video_scan
 
 
 @dataclass(frozen=True)
@@ -74,3 +74,12 @@ def verify_sequences(root: Path, parsed: list[VideoSequence], rejects: list[Reje
         seq.width, seq.height = check.size
         kept.append(seq)
     return kept
+
+
+def video_shard(root: Path | str, parsed: list[VideoSequence], rejects: list[Reject], verify: bool, workers: int
+                ) -> VideoShard:
+    """A shard's result: its parsed sequences, with `verify_images` checked here on `workers` threads."""
+    verify_rejects: list[Reject] = []
+    if verify:
+        parsed = verify_sequences(Path(root), parsed, verify_rejects, workers)
+    return VideoShard(video_scan(parsed, rejects), verify_rejects)

@@ -17,6 +17,7 @@ import logging
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from itertools import chain
 from operator import attrgetter, itemgetter
 from pathlib import Path
@@ -29,14 +30,14 @@ from pycocotools.coco import COCO
 
 from uoht_data.errors import SourceError
 from uoht_data.names import is_utf8, printable
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, quote, visible_from_box
+from uoht_data.sources._common import Plan, Reject, ScanOptions, SourceScan, quote, run, split, visible_from_box
 from uoht_data.sources._frames import image_size
 from uoht_data.spec import SourceSpec
 
 _LOG = logging.getLogger(__name__)
 # Absolute, drive-lettered or '..'-containing file names could leave the image folder: never followed.
 _ESCAPE = r"^[/\\]|^[A-Za-z]:|(^|[/\\])\.\.([/\\]|$)"
-_PROGRESS_STEP = 1024  # images per progress-bar update while verifying (one update per file is needless overhead)
+_VERIFY_CHUNK = 4096  # images per shard when verifying: a progress-bar step, and worth a process's or Ray's task
 _INT64 = (-(2**63), 2**63)
 
 
@@ -159,8 +160,31 @@ def _parse_instances(raw: bytes, path: Path) -> dict:
     return data
 
 
-def scan_instances(source: SourceSpec, annotations: Path, images: Path, options: ScanOptions) -> SourceScan:
-    """Read one COCO-format detection set: `annotations` (instances JSON) describing the files under `images`."""
+@dataclass
+class _Candidates:
+    """What the plan of a COCO-format source found, for its assemble step: the annotations that are targets, their
+    categories and images (each as distinct values + per-annotation index), and the images left to verify."""
+
+    split: str
+    annotations: Path
+    anns: _Annotations
+    candidate: np.ndarray  # indices of the non-crowd, non-ignore annotations
+    cat_ids: np.ndarray
+    cat_inverse: np.ndarray
+    names: list[str | None]
+    supers: list[str | None]
+    cat_known: np.ndarray
+    cat_listed: frozenset[int]  # ids in 'categories' (a known id without a name is a different reject)
+    img_inverse: np.ndarray
+    found: _Images
+    todo: list[int]  # images to verify (indices into `found`)
+    paths: list[str]
+    rejects: list[Reject]
+
+
+def plan_instances(source: SourceSpec, annotations: Path, images: Path, options: ScanOptions) -> Plan:
+    """Decode and index one COCO-format set (`annotations` describing the files under `images`); with
+    `verify_images`, its images are the shards, in chunks of at most `_VERIFY_CHUNK`."""
     root = source.root
     data, columns = read_instances(annotations)
     prefix = _image_prefix(root, images)
@@ -169,31 +193,61 @@ def scan_instances(source: SourceSpec, annotations: Path, images: Path, options:
     rejects: list[Reject] = []
     anns = columns if columns is not None else _annotation_columns(data["annotations"], annotations, rejects)
     coco, duplicate_images = _index(data, annotations, rejects)
+    del data
     candidate = np.flatnonzero(~anns.skipped)
     _LOG.info("%s: %d crowd/ignore annotations skipped", annotations, int(anns.skipped.sum()))
     cat_ids, cat_inverse = np.unique(anns.category_ids[candidate], return_inverse=True)
     names, supers, cat_known = _categories(coco, cat_ids)
     img_ids, img_inverse = np.unique(anns.image_ids[candidate], return_inverse=True)
     found = _images(coco, img_ids, annotations, prefix, duplicate_images)
-    if source.verify_images:
-        found = _verify(root, found, options, rejects)
-    elif options.set_total:
-        options.set_total(len(candidate))
+    todo = [i for i, problem in enumerate(found.problem) if problem is None] if source.verify_images else []
+    paths = [str(root / found.template[i].format()) for i in todo]
+    if options.set_total:
+        options.set_total(len(todo) if source.verify_images else len(candidate))
+    chunks = split(paths, max(options.shards, -(-len(paths) // _VERIFY_CHUNK)))
+    state = _Candidates(source.split, annotations, anns, candidate, cat_ids, cat_inverse, names, supers, cat_known,
+                        frozenset(coco.cats), img_inverse, found, todo, paths, rejects)
+    return Plan([(chunk, options.workers) for chunk in chunks], check_images, partial(_assemble, state, options),
+                [len(chunk) for chunk in chunks])
+
+
+def check_images(shard: tuple[list[str], int]) -> list[tuple[int, int] | None]:
+    """(width, height) from each image's header, None where unreadable; on `workers` threads (file-system bound)."""
+    paths, workers = shard
+    with ThreadPoolExecutor(max(1, workers)) as pool:
+        return list(pool.map(image_size, paths))
+
+
+def _assemble(state: _Candidates, options: ScanOptions, results: list[list[tuple[int, int] | None]]) -> SourceScan:
+    """The tables of a planned COCO-format source, once its images (if verified) have been checked."""
+    found, rejects, anns = state.found, state.rejects, state.anns
+    sizes = [size for chunk in results for size in chunk]
+    for i, path, size in zip(state.todo, state.paths, sizes, strict=True):
+        if size is None:
+            found.problem[i] = Reject(None, path, None, _unreadable(Path(path)))
+            continue
+        expected = (found.width[i], found.height[i])
+        if None not in expected and expected != size:
+            rejects.append(Reject(None, path, None, f"image is {size[0]}x{size[1]} on disk but "
+                                  f"{expected[0]}x{expected[1]} in the JSON (disk size used)"))
+        found.width[i], found.height[i] = size
+    cat_known, cat_inverse, img_inverse = state.cat_known, state.cat_inverse, state.img_inverse
     ok = cat_known[cat_inverse] & np.array([p is None for p in found.problem], dtype=bool)[img_inverse]
     for i in np.flatnonzero(~ok).tolist():  # one reject per left-out annotation, naming its sequence
-        sequence = str(anns.ids[candidate[i]])
+        sequence = str(anns.ids[state.candidate[i]])
         if not cat_known[cat_inverse[i]]:
-            cat_id = int(cat_ids[cat_inverse[i]])
-            reason = f"category id {cat_id} " + ("has no 'name'" if cat_id in coco.cats else "is not in 'categories'")
-            rejects.append(Reject(sequence, str(annotations), None, reason))
+            cat_id = int(state.cat_ids[cat_inverse[i]])
+            reason = f"category id {cat_id} " + ("has no 'name'" if cat_id in state.cat_listed
+                                                 else "is not in 'categories'")
+            rejects.append(Reject(sequence, str(state.annotations), None, reason))
         else:
             problem = found.problem[img_inverse[i]]
             rejects.append(Reject(sequence, problem.path, None, problem.reason))
-    keep = candidate[ok]
-    if options.progress and not source.verify_images:
-        options.progress(len(candidate))
-    return _tables(source.split, anns, keep, pa.array(names, pa.string()).take(cat_inverse[ok]),
-                   pa.array(supers, pa.string()).take(cat_inverse[ok]), found, img_inverse[ok], rejects)
+    keep = state.candidate[ok]
+    if options.progress and not state.paths:
+        options.progress(len(state.candidate))
+    return _tables(state.split, anns, keep, pa.array(state.names, pa.string()).take(cat_inverse[ok]),
+                   pa.array(state.supers, pa.string()).take(cat_inverse[ok]), found, img_inverse[ok], rejects)
 
 
 def _image_prefix(root: Path, images: Path) -> str:
@@ -397,28 +451,6 @@ def _size(value: object) -> int | None:
     return value if _is_int(value) and value > 0 else None
 
 
-def _verify(root: Path, found: _Images, options: ScanOptions, rejects: list[Reject]) -> _Images:
-    """Read each usable image's header once (on `options.workers` threads): missing/unreadable -> problem."""
-    todo = [i for i, p in enumerate(found.problem) if p is None]
-    if options.set_total:
-        options.set_total(len(todo))
-    paths = [root / found.template[i].format() for i in todo]
-    with ThreadPoolExecutor(max(1, options.workers)) as pool:
-        sizes = pool.map(image_size, paths)
-        for done, (i, path, size) in enumerate(zip(todo, paths, sizes, strict=True), start=1):
-            if size is None:
-                found.problem[i] = Reject(None, str(path), None, _unreadable(path))
-            else:
-                expected = (found.width[i], found.height[i])
-                if None not in expected and expected != size:
-                    rejects.append(Reject(None, str(path), None, f"image is {size[0]}x{size[1]} on disk but "
-                                          f"{expected[0]}x{expected[1]} in the JSON (disk size used)"))
-                found.width[i], found.height[i] = size
-            if options.progress and (done % _PROGRESS_STEP == 0 or done == len(todo)):
-                options.progress(done % _PROGRESS_STEP or _PROGRESS_STEP)
-    return found
-
-
 def _unreadable(path: Path) -> str:
     """Why an image whose header could not be read is unusable (missing, name too long, not an image)."""
     try:
@@ -463,13 +495,18 @@ def _tables(split: str, anns: _Annotations, keep: np.ndarray, classes: pa.Array,
     return SourceScan(sequences=sequences, frames=frames, rejects=rejects)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     """COCO 2014/2017: `annotations/instances_<split>.json` + `<split>/`, both overridable in the spec."""
     if not source.root.is_dir():
         raise SourceError("COCO root is not a folder", source.root)
     annotations = source.annotations or source.root / "annotations" / f"instances_{source.split}.json"
     images = source.images or source.root / source.split
-    return scan_instances(source, annotations, images, options)
+    return plan_instances(source, annotations, images, options)
 
 
-__all__ = ["load_instances", "read_instances", "scan", "scan_instances"]
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read a COCO 2014/2017 split (see `plan`)."""
+    return run(plan(source, options), options)
+
+
+__all__ = ["check_images", "load_instances", "plan", "plan_instances", "read_instances", "scan"]

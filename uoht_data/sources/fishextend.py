@@ -3,18 +3,23 @@ public fish sets. Category ids may start at 0. One one-frame sequence per annota
 """
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import ScanOptions, SourceScan
-from uoht_data.sources.coco import scan_instances
+from uoht_data.sources._common import Plan, ScanOptions, SourceScan, run
+from uoht_data.sources.coco import plan_instances
 from uoht_data.spec import SourceSpec
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     """Read the FishExtend split; the spec's `annotations` / `images` override the default paths."""
     if not source.root.is_dir():
         raise SourceError("FishExtend root is not a folder", source.root)
     annotations = source.annotations or source.root / "annotations" / f"{source.split}.json"
     images = source.images or source.root / "images"
-    return scan_instances(source, annotations, images, options)
+    return plan_instances(source, annotations, images, options)
 
 
-__all__ = ["scan"]
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read the FishExtend split (see `plan`)."""
+    return run(plan(source, options), options)
+
+
+__all__ = ["plan", "scan"]

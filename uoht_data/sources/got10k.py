@@ -8,8 +8,10 @@ lists are off by one against the VOT exclude list (890 of its 1000 names are ins
 `votval-clean` also drop every excluded name.
 """
 
+import os
 import re
 from dataclasses import dataclass
+from functools import partial
 from importlib import resources
 from pathlib import Path
 
@@ -17,15 +19,19 @@ import numpy as np
 
 from uoht_data.errors import SourceError
 from uoht_data.sources._common import (
+    Plan,
     Reject,
     ScanOptions,
     SourceScan,
     VideoSequence,
+    VideoShard,
+    assemble_videos,
     quote,
-    video_scan,
+    run,
+    split,
     visible_from_box,
 )
-from uoht_data.sources._frames import verify_sequences
+from uoht_data.sources._frames import video_shard
 from uoht_data.sources._text import BoxFile, read_box_files, read_flags
 from uoht_data.spec import SourceSpec
 
@@ -86,10 +92,12 @@ def read_list(path: Path) -> list[str]:
         raise SourceError(f"cannot read GOT-10k sequence list: {exc.strerror}", path) from None
 
 
-def parse_meta_info(path: Path) -> dict[str, str]:
+def parse_meta_info(path: Path | str) -> dict[str, str]:
     """`key: value` pairs of a `meta_info.ini` (section headers and blank lines skipped; keys lower-cased)."""
+    with open(path, "rb") as file:  # bytes, decoded once: Path.read_text's text wrapper costs ~30 us a file
+        text = file.read().decode("utf-8-sig", errors="replace")
     meta: dict[str, str] = {}
-    for line in path.read_text(encoding="utf-8-sig", errors="replace").splitlines():
+    for line in text.splitlines():
         key, sep, value = line.partition(":")
         if sep and not line.lstrip().startswith(("[", "#", ";")):
             meta[key.strip().lower()] = value.strip()
@@ -115,8 +123,9 @@ def select(root: Path, split: str) -> tuple[str, Path, list[tuple[int, str]]]:
     return folder, list_path, picked
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the split; sequences with a missing folder or malformed files are left out."""
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
+    """The split's names from `list.txt` (duplicates, bad names and missing folders are rejects), cut into
+    `options.shards` runs of sequence folders."""
     if not source.root.is_dir():
         raise SourceError("GOT-10k root is not a folder", source.root)
     folder, list_path, picked = select(source.root, source.split)
@@ -125,6 +134,7 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     rejects: list[Reject] = []
     present: list[str] = []
     first_line: dict[str, int] = {}
+    base = os.path.join(source.root, folder)  # string paths: 9,335 Path joins cost ~0.1 s
     for line, name in picked:
         if name in first_line:
             rejects.append(Reject(name, str(list_path), line,
@@ -133,27 +143,37 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
         first_line[name] = line
         if not _NAME.fullmatch(name) or name in (".", ".."):
             rejects.append(Reject(name, str(list_path), line, f"not a sequence folder name: {quote(name)}"))
-        elif not (source.root / folder / name).is_dir():
+        elif not os.path.isdir(os.path.join(base, name)):
             rejects.append(Reject(name, str(list_path), line, "listed sequence folder is missing"))
         else:
             present.append(name)
     if options.progress and len(picked) > len(present):
         options.progress(len(picked) - len(present))
-    seq_dirs = [source.root / folder / name for name in present]
-    box_files = read_box_files([d / "groundtruth.txt" for d in seq_dirs], present, threads=options.workers > 1)
+    shards = [(str(source.root), folder, source.split, part, source.verify_images, options.workers)
+              for part in split(present, options.shards)]
+    return Plan(shards, read_shard, partial(assemble_videos, rejects), [len(shard[3]) for shard in shards])
+
+
+def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
+    """Read the sequence folders of one shard: boxes, label files, meta info, and images when verified."""
+    root, folder, split_name, names, verify, workers = shard
+    seq_dirs = [os.path.join(root, folder, name) for name in names]
+    rejects: list[Reject] = []
+    box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], names, threads=workers > 1)
     parsed: list[VideoSequence] = []
-    for name, seq_dir, box_file in zip(present, seq_dirs, box_files, strict=True):
-        sequence = _read_sequence(name, seq_dir, folder, box_file, source.split, rejects)
+    for name, seq_dir, box_file in zip(names, seq_dirs, box_files, strict=True):
+        sequence = _read_sequence(name, seq_dir, folder, box_file, split_name, rejects)
         if sequence is not None:
             parsed.append(sequence)
-        if options.progress:
-            options.progress(1)
-    if source.verify_images:
-        parsed = verify_sequences(source.root, parsed, rejects, options.workers)
-    return video_scan(parsed, rejects)
+    return video_shard(root, parsed, rejects, verify, workers)
 
 
-def _read_sequence(name: str, seq_dir: Path, folder: str, box_file: BoxFile, split: str,
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the split; sequences with a missing folder or malformed files are left out."""
+    return run(plan(source, options), options)
+
+
+def _read_sequence(name: str, seq_dir: str, folder: str, box_file: BoxFile, split: str,
                    rejects: list[Reject]) -> VideoSequence | None:
     """One sequence from its parsed boxes, label files and meta info; None (with rejects) when unusable."""
     if box_file.reject or box_file.boxes is None:
@@ -162,12 +182,12 @@ def _read_sequence(name: str, seq_dir: Path, folder: str, box_file: BoxFile, spl
     boxes = box_file.boxes
     flags: dict[str, np.ndarray] = {}
     for label in LABELS:
-        values, bad = _read_label(seq_dir / label.file, name, len(boxes), label.max_value)
+        values, bad = _read_label(os.path.join(seq_dir, label.file), name, len(boxes), label.max_value)
         if bad:
             rejects.append(bad)
             return None
         flags[label.column] = values
-    meta = _read_meta(seq_dir / META_FILE, name, rejects)
+    meta = _read_meta(os.path.join(seq_dir, META_FILE), name, rejects)
     visible = visible_from_box(boxes) & (flags["occluded"] == 0) & (flags["cover"] > 0)
     return VideoSequence(
         sequence=name, class_name=meta.get("object_class") or None, split=split,
@@ -178,13 +198,13 @@ def _read_sequence(name: str, seq_dir: Path, folder: str, box_file: BoxFile, spl
     )
 
 
-def _read_label(path: Path, sequence: str, expected: int, max_value: int) -> tuple[np.ndarray, Reject | None]:
+def _read_label(path: str, sequence: str, expected: int, max_value: int) -> tuple[np.ndarray, Reject | None]:
     """A one-value-per-line label file, checked for length and range."""
     values, bad = read_flags(path, sequence, expected, b"\n", max_value)
     return (np.zeros(0, np.int8), bad) if bad or values is None else (values, None)
 
 
-def _read_meta(path: Path, sequence: str, rejects: list[Reject]) -> dict[str, str]:
+def _read_meta(path: str, sequence: str, rejects: list[Reject]) -> dict[str, str]:
     """The meta info of a sequence; a missing file or class is recorded (the sequence is kept, class unknown)."""
     try:
         meta = parse_meta_info(path)
@@ -197,5 +217,5 @@ def _read_meta(path: Path, sequence: str, rejects: list[Reject]) -> dict[str, st
 
 
 
-__all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "read_list", "scan", "select", "split_indices",
-           "vot_excluded"]
+__all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "plan", "read_list", "read_shard", "scan", "select",
+           "split_indices", "vot_excluded"]

@@ -7,13 +7,25 @@ Splits: `test` is the official 280-sequence list (package data), `train` every o
 
 import os
 import re
+from functools import partial
 from importlib import resources
 from pathlib import Path
 
 from uoht_data.errors import SourceError
 from uoht_data.names import is_utf8, printable
-from uoht_data.sources._common import Reject, ScanOptions, SourceScan, VideoSequence, video_scan, visible_from_box
-from uoht_data.sources._frames import verify_sequences
+from uoht_data.sources._common import (
+    Plan,
+    Reject,
+    ScanOptions,
+    SourceScan,
+    VideoSequence,
+    VideoShard,
+    assemble_videos,
+    run,
+    split,
+    visible_from_box,
+)
+from uoht_data.sources._frames import video_shard
 from uoht_data.sources._text import read_box_files, read_flags
 from uoht_data.spec import SourceSpec
 
@@ -59,18 +71,27 @@ def _discover(root: Path, split: str, test: frozenset[str], rejects: list[Reject
     return [(cls, seq) for cls, seq, _ in found]
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the split; malformed sequences are left out and recorded."""
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
+    """List the sequences of the split (folders not named `<class>/<class>-<n>` are rejects) and cut them into
+    `options.shards` runs of whole sequences."""
     if not source.root.is_dir():
         raise SourceError("LaSOT root is not a folder", source.root)
-    test = test_sequences()
     rejects: list[Reject] = []
-    pairs = _discover(source.root, source.split, test, rejects)
+    pairs = _discover(source.root, source.split, test_sequences(), rejects)
     if options.set_total:
         options.set_total(len(pairs))
-    seq_dirs = [os.path.join(source.root, cls, seq) for cls, seq in pairs]  # strings: 4200 paths, no pathlib
+    shards = [(str(source.root), part, source.verify_images, options.workers) for part in split(pairs, options.shards)]
+    return Plan(shards, read_shard, partial(assemble_videos, rejects), [len(part) for _, part, _, _ in shards])
+
+
+def read_shard(shard: tuple[str, list[tuple[str, str]], bool, int]) -> VideoShard:
+    """Read the (class, sequence) pairs of one shard: boxes, flag files, and images when verified."""
+    root, pairs, verify, workers = shard
+    test = test_sequences()
+    rejects: list[Reject] = []
+    seq_dirs = [os.path.join(root, cls, seq) for cls, seq in pairs]  # strings: 4200 paths, no pathlib
     box_files = read_box_files([os.path.join(d, "groundtruth.txt") for d in seq_dirs], [seq for _, seq in pairs],
-                               threads=options.workers > 1)
+                               threads=workers > 1)
     parsed: list[VideoSequence] = []
     for (cls, seq), seq_dir, box_file in zip(pairs, seq_dirs, box_files, strict=True):
         if box_file.reject:
@@ -88,12 +109,12 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
             path_template=IMAGE_TEMPLATE.format(cls=cls, seq=seq), frame_base=1, boxes=boxes, visible=visible,
             flags={"occluded": occluded != 0, "out_of_view": out_of_view != 0},
         ))
-        if options.progress:
-            options.progress(1)
-    if source.verify_images:
-        parsed = verify_sequences(source.root, parsed, rejects, options.workers)
-    return video_scan(parsed, rejects)
+    return video_shard(root, parsed, rejects, verify, workers)
 
 
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the split; malformed sequences are left out and recorded."""
+    return run(plan(source, options), options)
 
-__all__ = ["scan", "test_sequences"]
+
+__all__ = ["plan", "read_shard", "scan", "test_sequences"]

@@ -11,8 +11,8 @@ starfish, fish, corals, diver, cuttlefish, turtle, jellyfish.
 from pathlib import Path
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import ScanOptions, SourceScan
-from uoht_data.sources.coco import scan_instances
+from uoht_data.sources._common import Plan, ScanOptions, SourceScan, run
+from uoht_data.sources.coco import plan_instances
 from uoht_data.spec import SourceSpec
 
 # (name, annotation file, image folder), in detection order.
@@ -31,7 +31,7 @@ def find_layout(root: Path, split: str) -> tuple[Path, Path] | None:
     return None
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     """Read the RUOD split from whichever layout is present."""
     if not source.root.is_dir():
         raise SourceError("RUOD root is not a folder", source.root)
@@ -42,7 +42,12 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
         tried = "; ".join(f"{a.format(split=source.split)} + {i.format(split=source.split)}/ ({name})"
                           for name, a, i in LAYOUTS)
         raise SourceError(f"no RUOD layout found; expected {tried}", source.root)
-    return scan_instances(source, annotations, images, options)
+    return plan_instances(source, annotations, images, options)
 
 
-__all__ = ["LAYOUTS", "find_layout", "scan"]
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read the RUOD split (see `plan`)."""
+    return run(plan(source, options), options)
+
+
+__all__ = ["LAYOUTS", "find_layout", "plan", "scan"]

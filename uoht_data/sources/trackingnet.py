@@ -9,20 +9,25 @@ classes: they come from an optional `sequence<TAB>class` map, else stay unknown.
 
 import os
 import re
+from functools import partial
 from pathlib import Path
 
 from uoht_data.errors import SourceError
 from uoht_data.names import is_utf8, printable
 from uoht_data.sources._common import (
+    Plan,
     Reject,
     ScanOptions,
     SourceScan,
     VideoSequence,
+    VideoShard,
+    assemble_videos,
     escape_template,
-    video_scan,
+    run,
+    split,
     visible_from_box,
 )
-from uoht_data.sources._frames import verify_sequences
+from uoht_data.sources._frames import video_shard
 from uoht_data.sources._text import read_box_files
 from uoht_data.spec import SourceSpec
 
@@ -90,8 +95,8 @@ def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str
     return pairs
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the chosen chunks; sequences with a malformed anno file are left out."""
+def plan(source: SourceSpec, options: ScanOptions) -> Plan:
+    """List the anno files of the chosen chunks and cut them into `options.shards` runs of sequences."""
     if not source.root.is_dir():
         raise SourceError("TrackingNet root is not a folder", source.root)
     classes = read_class_map(source.class_map) if source.class_map else {}
@@ -99,9 +104,17 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
     pairs = _anno_files(source.root, source.split, rejects)
     if options.set_total:
         options.set_total(len(pairs))
-    root = str(source.root)  # string paths: 30k Path joins cost ~0.5 s
+    shards = [(str(source.root), part, {s: classes[s] for _, s in part if s in classes}, source.verify_images,
+               options.workers) for part in split(pairs, options.shards)]
+    return Plan(shards, read_shard, partial(assemble_videos, rejects), [len(shard[1]) for shard in shards])
+
+
+def read_shard(shard: tuple[str, list[tuple[str, str]], dict[str, str], bool, int]) -> VideoShard:
+    """Read the anno files of one shard's (chunk, sequence) pairs (and their images when verified)."""
+    root, pairs, classes, verify, workers = shard
+    rejects: list[Reject] = []
     box_files = read_box_files([os.path.join(root, c, "anno", f"{s}.txt") for c, s in pairs], [s for _, s in pairs],
-                               threads=options.workers > 1)
+                               threads=workers > 1)  # string paths: 30k Path joins cost ~0.5 s
     parsed: list[VideoSequence] = []
     for (chunk, seq), box_file in zip(pairs, box_files, strict=True):
         if box_file.reject or box_file.boxes is None:
@@ -112,12 +125,12 @@ def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
                 path_template=IMAGE_TEMPLATE.format(chunk=chunk, seq=escape_template(seq)), frame_base=0,
                 boxes=box_file.boxes, visible=visible_from_box(box_file.boxes),
             ))
-    if options.progress:
-        options.progress(len(pairs))
-    if source.verify_images:
-        parsed = verify_sequences(source.root, parsed, rejects, options.workers)
-    return video_scan(parsed, rejects)
+    return video_shard(root, parsed, rejects, verify, workers)
 
 
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read every sequence of the chosen chunks; sequences with a malformed anno file are left out."""
+    return run(plan(source, options), options)
 
-__all__ = ["chunks", "read_class_map", "scan"]
+
+__all__ = ["chunks", "plan", "read_class_map", "read_shard", "scan"]
