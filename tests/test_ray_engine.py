@@ -1,4 +1,4 @@
-"""`--engine ray`: the six fixture sources, their shards read as Ray tasks, give the local engine's tables row for row."""
+"""`--engine ray`: the six fixture sources, shards read as Ray tasks, give the local engine's tables row for row."""
 
 from pathlib import Path
 
