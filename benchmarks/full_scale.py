@@ -156,30 +156,38 @@ def spec_for(roots: dict[str, Path], work: Path):  # noqa: ANN201 - a uoht Spec
     return parse_spec({"name": "full-scale", "sources": sources}, work / "full-scale.toml")
 
 
-def timed_build(spec, out: Path, workers: int) -> tuple[float, dict[str, float]]:  # noqa: ANN001
-    """Seconds of the whole build and per stage: each source's scan, then the write (the rest)."""
+def timed_build(spec, out: Path, workers: int) -> tuple[float, float, dict[str, dict[str, float]]]:  # noqa: ANN001
+    """(wall seconds, this process's CPU seconds, {stage: {source: wall seconds}}) of one build.
+
+    Stages, as the build reports them (`on_step`): `plan` (on the driver: list the sequences, decode COCO-format
+    JSONs), `read` (wait for the source's shards and assemble them), `frames` (duplicate checks, domains, and the
+    frames written, or handed to the writer thread with workers > 1), then `rest` (sequences, rejects, manifest.json,
+    the swap). With workers > 1 the shards of all sources are read on the pool while the driver plans, so a
+    source's `read` is the wait that is left.
+    """
     from uoht_data.manifest.build import build_manifest
-    from uoht_data.sources import ScanOptions
 
     marks: list[tuple[str, float]] = []
-
-    def on_source(source):  # noqa: ANN001, ANN202
-        marks.append((source.name, time.perf_counter()))
-        return ScanOptions(workers=workers)
-
-    start = time.perf_counter()
-    result = build_manifest(spec, out, workers=workers, on_source=on_source)
-    end = time.perf_counter()
-    stages = {}
-    for (name, t), (_, nxt) in zip(marks, [*marks[1:], ("", None)], strict=True):
-        stages[f"scan {name}"] = (nxt or float("nan")) - t
-    # the last source's scan ends when the tables start being written: not observable from outside, so the
-    # last scan and the write are reported together
-    last = marks[-1][0]
-    stages[f"scan {last} + write"] = end - marks[-1][1]
-    del stages[f"scan {last}"]
+    start, cpu = time.perf_counter(), time.process_time()
+    result = build_manifest(spec, out, workers=workers, on_step=lambda step: marks.append((step, time.perf_counter())))
+    end, cpu = time.perf_counter(), time.process_time() - cpu
     assert result.out == out.resolve()
-    return end - start, stages
+    names = {"planned": "plan", "scanned": "read", "frames": "frames"}
+    stages: dict[str, dict[str, float]] = {name: {} for name in names.values()}
+    stages["rest"] = {}
+    previous = start
+    for step, t in marks:
+        kind, _, source = step.partition(" ")
+        if kind in names:
+            stages[names[kind]][source] = t - previous
+            previous = t
+    stages["rest"]["all"] = end - max(t for step, t in marks if step.startswith("frames "))
+    return end - start, cpu, stages
+
+
+def show_stages(stages: dict[str, dict[str, float]]) -> str:
+    return "; ".join(f"{stage} " + ", ".join(f"{k} {v:.2f}" for k, v in times.items())
+                     for stage, times in stages.items())
 
 
 def baseline(roots: dict[str, Path]) -> dict[str, float]:
@@ -324,9 +332,9 @@ def main() -> None:
     out = args.work / "manifest"
     totals = {}
     for workers in (1, 2):
-        totals[workers], stages = timed_build(spec, out, workers)
-        print(f"uoht build, --workers {workers}: {totals[workers]:.2f} s  ("
-              + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + ")")
+        totals[workers], cpu, stages = timed_build(spec, out, workers)
+        print(f"uoht build, --workers {workers}: {totals[workers]:.2f} s wall, {cpu:.2f} s CPU in this process "
+              f"({show_stages(stages)})")
     manifest = load_manifest(out)
     frames = int(sum(s["frames"] for s in manifest.info["sources"].values()))
     arrow = manifest.sequences.nbytes + manifest.frames.nbytes

@@ -76,8 +76,9 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     nothing is installed. A source that cannot be read at all raises `SourceError`. An existing `out` is replaced
     only when it is a uoht manifest or an empty folder (else `ManifestError`); leftovers of killed builds of `out`
     are recovered first (`uoht_data.manifest.install`). `use_exchange` = False forces the two-rename swap used
-    where renameat2 is missing; `on_step` is called after each step: `planned <source>` and `scanned <source>`
-    (the benchmarks time the stages by them), `written`, then the final swap's (the crash tests kill there).
+    where renameat2 is missing; `on_step` is called after each step: `planned <source>`, `scanned <source>` (its
+    shards read and assembled), `frames <source>` (checked, its frames written or handed to the writer thread; the
+    benchmarks time the stages by these), `written`, then the final swap's (the crash tests kill there).
 
     Every reader plans its source here (lists its sequences, cuts them into shards) and the engine reads the
     shards: with `workers` 1 in this process, one shard per source; with more, on a pool of `workers` processes
@@ -127,6 +128,7 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
                 writes.append(writer.submit(_write_frames, folder, source, scan.frames))
             else:
                 _write_frames(folder, source, scan.frames)
+            step(f"frames {source.name}")
             scans.append((source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects)))
             del scan
         for write in writes:

@@ -32,7 +32,7 @@ from uoht_data.sources._common import (
     visible_from_box,
 )
 from uoht_data.sources._frames import video_shard
-from uoht_data.sources._text import BoxFile, read_box_files, read_flags
+from uoht_data.sources._text import BoxFile, read_box_files, read_bytes, read_flags
 from uoht_data.spec import SourceSpec
 
 IMAGE_TEMPLATE = "{folder}/{seq}/{{frame:08d}}.jpg"
@@ -94,8 +94,7 @@ def read_list(path: Path) -> list[str]:
 
 def parse_meta_info(path: Path | str) -> dict[str, str]:
     """`key: value` pairs of a `meta_info.ini` (section headers and blank lines skipped; keys lower-cased)."""
-    with open(path, "rb") as file:  # bytes, decoded once: Path.read_text's text wrapper costs ~30 us a file
-        text = file.read().decode("utf-8-sig", errors="replace")
+    text = read_bytes(path).decode("utf-8-sig", errors="replace")  # Path.read_text's text wrapper: ~30 us a file
     meta: dict[str, str] = {}
     for line in text.splitlines():
         key, sep, value = line.partition(":")
