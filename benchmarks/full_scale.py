@@ -6,8 +6,11 @@ meta files), a COCO-2017-sized `instances_train2017.json` (118,287 images, 860,0
 RUOD (14,000 images, 74,903 boxes) and FishExtend (10,000 images, 30,000 boxes), plus the real LaSOT
 annotations from ../shared (3.5M frames). Then, in one run:
 
-1. `build_manifest` end to end with workers 1 and 2, with the time each source's scan takes (parse + validate) and
-   the write (the rest);
+1. `build_manifest` end to end with workers 1 (everything in this process) and 2 (the sources' shards read on a pool
+   of 2 processes while this one plans), with the wall time of each stage per source as the build reports it:
+   `plan` (list the sequences, decode the COCO-format JSONs), `read` (wait for the shards, assemble them), `frames`
+   (duplicate checks, domains, the frames' Parquet write, on a writer thread with workers 2), `rest` (sequences,
+   rejects, manifest.json, the swap), and the CPU seconds of this process;
 2. the baseline: what OSTrack's loaders do for the same files (pycocotools `COCO()` for the two COCO-format JSONs
    in their `__init__`, the per-file pandas / csv readers of pytracking's LaSOT, GOT-10k and TrackingNet classes for
    every sequence once);

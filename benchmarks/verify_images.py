@@ -2,7 +2,8 @@
 
 Writes placeholder JPEGs (COCO-like 640x480 by default, one copy per file so that every read is a distinct file)
 and times, in one process:
-- the library's check, `coco._verify` (a thread pool over files, PIL reads the header only), with workers 1/2/8;
+- the library's check, `coco.check_images` (one shard's thread pool over files, PIL reads the header only),
+  with workers 1/2/8;
 - the baseline of a loader that decodes every image (`cv2.imread`, what a training loader does per frame).
 The figures are for warm files (dropping the page cache needs root);
 on shared storage the per-file latency dominates and more threads help more than on this local disk.
@@ -35,16 +36,13 @@ def write_images(folder: Path, count: int, width: int, height: int) -> list[str]
 
 
 def time_verify(root: Path, names: list[str], workers: int) -> tuple[float, int]:
-    """Seconds of `coco._verify` over the files and the number it found unusable (0 expected)."""
-    from uoht_data.sources import ScanOptions, coco
+    """Seconds of `coco.check_images` over the files and the number it found unreadable (0 expected)."""
+    from uoht_data.sources import coco
 
-    count = len(names)
-    found = coco._Images(problem=[None] * count, template=[f"images/{n}" for n in names],
-                         width=[None] * count, height=[None] * count)
-    rejects: list = []
+    paths = [str(root / "images" / n) for n in names]
     start = time.perf_counter()
-    found = coco._verify(root, found, ScanOptions(workers=workers), rejects)
-    return time.perf_counter() - start, sum(p is not None for p in found.problem) + len(rejects)
+    sizes = coco.check_images((paths, workers))
+    return time.perf_counter() - start, sum(size is None for size in sizes)
 
 
 def time_decode(folder: Path, names: list[str]) -> float:

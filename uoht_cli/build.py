@@ -17,8 +17,10 @@ def build_manifest_command(
     spec: Annotated[Path, typer.Argument(help="Spec TOML (see manifests/).")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Manifest folder to write (replaced atomically).")],
     strict: Annotated[bool, typer.Option(help="Fail (exit 1, write nothing) on any rejected row.")] = False,
-    workers: Annotated[int, typer.Option(min=1, help="Threads for image-file checks.")] = 1,
-    engine: Annotated[str, typer.Option(help="local, or ray: sources read as Ray tasks (needs uoht[ray]).")] = "local",
+    workers: Annotated[int, typer.Option(min=1, help="Processes reading the sources' shards (1: all in this "
+                                                     "process); threads for image-file checks.")] = 1,
+    engine: Annotated[str, typer.Option(help="local, or ray: the sources' shards read as Ray tasks (needs "
+                                             "uoht[ray]).")] = "local",
     address: Annotated[str | None, typer.Option(help="Ray cluster to use with --engine ray ('auto': the one "
                                                      "`ray start` made); default a new local instance.")] = None,
 ) -> None:

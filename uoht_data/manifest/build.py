@@ -64,6 +64,9 @@ class StrictBuildError(CheckFailed):
 
 OnSource = Callable[[SourceSpec], ScanOptions]
 SHARDS_PER_WORKER = 4  # shards per source and pool process: small enough to balance sources of unequal size
+# Shards per source in this process: bounds the parse's memory (one shard's joined file bytes and parsed columns at a
+# time, ~1/8 of TrackingNet's 14M rows) while each CSV pass stays long (a pass costs ~1 ms to start).
+SHARDS_IN_PROCESS = 8
 
 
 def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: int = 1,
@@ -81,11 +84,12 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     benchmarks time the stages by these), `written`, then the final swap's (the crash tests kill there).
 
     Every reader plans its source here (lists its sequences, cuts them into shards) and the engine reads the
-    shards: with `workers` 1 in this process, one shard per source; with more, on a pool of `workers` processes
-    created for this build, `SHARDS_PER_WORKER` shards per source and process, all sources' shards submitted before
-    any is awaited; `engine` "ray" as Ray tasks (`uoht_data.manifest.ray_engine`, cluster at `address`). The
-    shards are assembled in spec order here, so the tables are the same row for row whichever engine ran them.
-    `workers` is also the thread count of the image checks inside a shard and of the Parquet writes.
+    shards: with `workers` 1 in this process, `SHARDS_IN_PROCESS` per source, one after the other; with more, on a
+    pool of `workers` processes created for this build, `SHARDS_PER_WORKER` shards per source and process (at least
+    `SHARDS_IN_PROCESS`), all sources' shards submitted before any is awaited; with `engine` "ray" as Ray tasks
+    (`uoht_data.manifest.ray_engine`, cluster at `address`). The shards' results are assembled here in shard order,
+    so the tables are the same row for row whichever engine ran them. `workers` is also the thread count of the
+    image checks inside a shard and of the Parquet writes.
     """
     out = Path(out).absolute()
     recovered = tuple(recover(out))
@@ -112,12 +116,12 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
                            address: str | None, step: OnStep) -> list[tuple[SourceSpec, SourceScan]]:
     """Scan every source, writing each one's frames into `folder` as soon as it is checked (on a writer thread
     when `workers` > 1: pyarrow writes without the GIL, beside the next source's assembly); the scans are returned
-    without their frames, which are freed once written (the build never holds all sources' frames at once)."""
-    scans: list[tuple[SourceSpec, SourceScan]] = []
+    in spec order without their frames, which are freed once written (the build never holds all sources' frames)."""
+    scans: dict[int, tuple[SourceSpec, SourceScan]] = {}
     with _shard_map(engine, workers, address) as (shard_map, shards), ThreadPoolExecutor(max(1, workers - 1)) as writer:
         writes = []
-        for source, raw in zip(spec.sources, _scan_sources(spec, workers, on_source, shard_map, shards, step),
-                               strict=True):
+        for index, raw in _scan_sources(spec, workers, on_source, shard_map, shards, step):
+            source = spec.sources[index]
             scan = _finish_source(source, raw)
             del raw
             if not scan.sequences.num_rows and not source.allow_empty:
@@ -129,30 +133,37 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
             else:
                 _write_frames(folder, source, scan.frames)
             step(f"frames {source.name}")
-            scans.append((source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects)))
+            scans[index] = (source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects))
             del scan
         for write in writes:
             write.result()
-    return scans
+    return [scans[index] for index in range(len(spec.sources))]
 
 
 def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_map: ShardMap, shards: int,
-                  step: OnStep) -> Iterator[SourceScan]:
-    """Each source's scan, in spec order: every source is planned and its shards handed to `shard_map` first, then
-    the shards' results are assembled source by source."""
-    pending: deque[tuple[Plan, Iterator[object]]] = deque()
-    for source in spec.sources:
+                  step: OnStep) -> Iterator[tuple[int, SourceScan]]:
+    """(index in the spec, scan) of every source: each is planned and its shards handed to `shard_map` in spec order;
+    a source without shards (an unverified COCO-format set, read whole by its plan) is assembled at once, beside the
+    shards of the sources before it, and the others are assembled in spec order as their shards come back."""
+    pending: deque[tuple[int, Plan, Iterator[object]]] = deque()  # popped: results not held once assembled
+    for index, source in enumerate(spec.sources):
         options = replace(on_source(source) if on_source else ScanOptions(workers=workers), map=shard_map,
                           shards=shards)
         plan = READERS[source.kind](source, options)
-        pending.append((plan, submit(plan, options)))
         step(f"planned {source.name}")
-    for source in spec.sources:
-        plan, results = pending.popleft()
-        scan = plan.assemble(list(results))
-        del plan, results  # the shards' results: not held while later sources are assembled
-        step(f"scanned {source.name}")
-        yield scan
+        if plan.shards:
+            pending.append((index, plan, submit(plan, options)))
+        else:
+            yield index, _assembled(plan, iter(()), source, step)
+    while pending:
+        index, plan, results = pending.popleft()
+        yield index, _assembled(plan, results, spec.sources[index], step)
+
+
+def _assembled(plan: Plan, results: Iterator[object], source: SourceSpec, step: OnStep) -> SourceScan:
+    scan = plan.assemble(list(results))
+    step(f"scanned {source.name}")
+    return scan
 
 
 @contextmanager
@@ -166,14 +177,14 @@ def _shard_map(engine: str, workers: int, address: str | None) -> Iterator[tuple
     elif engine != "local":
         raise UohtError(f"unknown build engine {engine!r} (expected 'local' or 'ray')")
     elif workers <= 1:
-        yield map, 1
+        yield map, SHARDS_IN_PROCESS
     else:
         # Processes, not threads: the per-file Python work of the readers holds the GIL. Not plain fork: pyarrow's
         # threads may hold locks at the fork. The pool's results come back pickled, in shard order.
         ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
         pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
         try:
-            yield pool.map, workers * SHARDS_PER_WORKER
+            yield pool.map, max(SHARDS_IN_PROCESS, workers * SHARDS_PER_WORKER)
         finally:
             pool.shutdown(cancel_futures=True)  # after an error, shards not yet started are not read
 
