@@ -1,12 +1,14 @@
 """`build_manifest`: read every source of a spec and write the Parquet manifest atomically."""
 
+import importlib.abc
 import json
 import multiprocessing
 import shutil
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -98,12 +100,18 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
     tmp = temp_path(out)
     try:
         tmp.mkdir(parents=True)
-        scans = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step)
-        rejects = _rejects_table(scans)
-        if strict and rejects.num_rows:
-            raise StrictBuildError(rejects, spec.path)
-        summaries = tuple(_summary(source, scan) for source, scan in scans)
-        _write(tmp, spec, scans, rejects, summaries)
+        # Writer threads with workers > 1: pyarrow writes without the GIL, beside the next source's assembly and,
+        # for the last source's frames, beside the sequences' write.
+        with ThreadPoolExecutor(max(1, workers)) as writer:
+            scans, writes = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step,
+                                                   writer if workers > 1 else None)
+            rejects = _rejects_table(scans)
+            if strict and rejects.num_rows:
+                raise StrictBuildError(rejects, spec.path)
+            summaries = tuple(_summary(source, scan) for source, scan in scans)
+            _write(tmp, spec, scans, rejects, summaries)
+            for write in writes:
+                write.result()
         step("written")
         install(tmp, out, use_exchange=use_exchange, on_step=step)
     finally:
@@ -113,13 +121,14 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
 
 
 def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: OnSource | None, engine: str,
-                           address: str | None, step: OnStep) -> list[tuple[SourceSpec, SourceScan]]:
-    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on a writer thread
-    when `workers` > 1: pyarrow writes without the GIL, beside the next source's assembly); the scans are returned
-    in spec order without their frames, which are freed once written (the build never holds all sources' frames)."""
+                           address: str | None, step: OnStep, writer: ThreadPoolExecutor | None
+                           ) -> tuple[list[tuple[SourceSpec, SourceScan]], list[Future]]:
+    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on `writer` if given,
+    else here); returns the scans in spec order without their frames, which are freed once written (the build never
+    holds all sources' frames), and the pending writes."""
     scans: dict[int, tuple[SourceSpec, SourceScan]] = {}
-    with _shard_map(engine, workers, address) as (shard_map, shards), ThreadPoolExecutor(max(1, workers - 1)) as writer:
-        writes = []
+    writes: list[Future] = []
+    with _shard_map(engine, workers, address) as (shard_map, shards):
         for index, raw in _scan_sources(spec, workers, on_source, shard_map, shards, step):
             source = spec.sources[index]
             scan = _finish_source(source, raw)
@@ -128,16 +137,14 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
                 raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
                                   f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
                                   "allow_empty = true in the spec to build it anyway", source.root)
-            if workers > 1:
+            if writer:
                 writes.append(writer.submit(_write_frames, folder, source, scan.frames))
             else:
                 _write_frames(folder, source, scan.frames)
             step(f"frames {source.name}")
             scans[index] = (source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects))
             del scan
-        for write in writes:
-            write.result()
-    return [scans[index] for index in range(len(spec.sources))]
+    return [scans[index] for index in range(len(spec.sources))], writes
 
 
 def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_map: ShardMap, shards: int,
@@ -182,11 +189,26 @@ def _shard_map(engine: str, workers: int, address: str | None) -> Iterator[tuple
         # Processes, not threads: the per-file Python work of the readers holds the GIL. Not plain fork: pyarrow's
         # threads may hold locks at the fork. The pool's results come back pickled, in shard order.
         ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"))
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"),
+                                   initializer=_without_pandas)
         try:
             yield pool.map, max(SHARDS_IN_PROCESS, workers * SHARDS_PER_WORKER)
         finally:
             pool.shutdown(cancel_futures=True)  # after an error, shards not yet started are not read
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    """An import finder that makes `import pandas` fail (pyarrow then works without its pandas integration)."""
+
+    def find_spec(self, name: str, path: object = None, target: object = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ImportError("pandas is not used to read a shard")
+
+
+def _without_pandas() -> None:
+    """Pool-process initializer: pandas cannot be imported in this process. Nothing that reads a shard uses it, but
+    pyarrow imports it (when installed) on its first `pa.array` call: ~0.5 s of CPU in every process."""
+    sys.meta_path.insert(0, _NoPandas())
 
 
 def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:
