@@ -140,3 +140,23 @@ def test_a_process_pool_build_writes_the_in_process_tables_row_for_row(tmp_path:
     assert sorted(got) == sorted(expected) and len(expected) == 8 and schema.REJECTS_FILE in got
     for name, table in expected.items():
         assert got[name].equals(table), name
+
+
+def test_large_shard_results_come_back_from_the_pool_through_files_intact(tmp_path: Path) -> None:
+    """Columns of 64 KiB and more come back from a pool process through memory-mapped files (not the pipe): a
+    TrackingNet source with 20,000-frame sequences gives the boxes --workers 1 gives, to the bit."""
+    from uoht_data.layouts import write_trackingnet_sequence
+
+    rng = np.random.default_rng(3)
+    for i in range(3):
+        boxes = rng.uniform([0, 0, 1, 1], [600, 400, 90, 90], size=(20_000, 4))
+        write_trackingnet_sequence(tmp_path / "tn", f"TRAIN_{i}", f"long-{i}", boxes)
+    body = f'[[sources]]\nkind = "trackingnet"\nroot = "{tmp_path / "tn"}"\nverify_images = false\n'
+    spec = load_spec(write_spec(tmp_path / "spec.toml", body))
+    build_manifest(spec, tmp_path / "one", workers=1)
+    build_manifest(spec, tmp_path / "pool", workers=2)
+    expected, got = parquet_tables(tmp_path / "one"), parquet_tables(tmp_path / "pool")
+    frames = expected["frames/source=trackingnet/part-0.parquet"]
+    assert frames.num_rows == 60_000 and frames.column("x").nbytes >= 3 * 2**16
+    for name, table in expected.items():
+        assert got[name].equals(table), name

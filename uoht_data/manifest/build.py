@@ -1,14 +1,11 @@
 """`build_manifest`: read every source of a spec and write the Parquet manifest atomically."""
 
-import importlib.abc
 import json
-import multiprocessing
 import shutil
-import sys
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -24,11 +21,11 @@ from uoht_data.domain import assign_domains, read_overrides
 from uoht_data.errors import CheckFailed, SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
+from uoht_data.manifest.process_pool import process_shard_map
 from uoht_data.names import printable
 from uoht_data.sources import LAYOUTS, READERS, Plan, Reject, ScanOptions, ShardMap, SourceScan, submit
 from uoht_data.sources._common import QUOTE_LIMIT
 from uoht_data.spec import SourceSpec, Spec
-from uoht_data.workers import ensure_short_socket_dir
 
 
 @dataclass(frozen=True)
@@ -186,29 +183,8 @@ def _shard_map(engine: str, workers: int, address: str | None) -> Iterator[tuple
     elif workers <= 1:
         yield map, SHARDS_IN_PROCESS
     else:
-        # Processes, not threads: the per-file Python work of the readers holds the GIL. Not plain fork: pyarrow's
-        # threads may hold locks at the fork. The pool's results come back pickled, in shard order.
-        ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"),
-                                   initializer=_without_pandas)
-        try:
-            yield pool.map, max(SHARDS_IN_PROCESS, workers * SHARDS_PER_WORKER)
-        finally:
-            pool.shutdown(cancel_futures=True)  # after an error, shards not yet started are not read
-
-
-class _NoPandas(importlib.abc.MetaPathFinder):
-    """An import finder that makes `import pandas` fail (pyarrow then works without its pandas integration)."""
-
-    def find_spec(self, name: str, path: object = None, target: object = None) -> None:
-        if name == "pandas" or name.startswith("pandas."):
-            raise ImportError("pandas is not used to read a shard")
-
-
-def _without_pandas() -> None:
-    """Pool-process initializer: pandas cannot be imported in this process. Nothing that reads a shard uses it, but
-    pyarrow imports it (when installed) on its first `pa.array` call: ~0.5 s of CPU in every process."""
-    sys.meta_path.insert(0, _NoPandas())
+        with process_shard_map(workers) as mapped:
+            yield mapped, max(SHARDS_IN_PROCESS, workers * SHARDS_PER_WORKER)
 
 
 def _finish_source(source: SourceSpec, scan: SourceScan) -> SourceScan:

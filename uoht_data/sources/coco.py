@@ -408,8 +408,12 @@ def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str, duplicate: fro
     """Look up each distinct image id: its path template relative to the source root and its JSON size."""
     entries = [coco.imgs.get(i) for i in ids.tolist()]
     raw = [img.get("file_name") if img else None for img in entries]
-    bad_text = [_name_problem(name) for name in raw]
-    names = pa.array([None if bad else _text(name) for name, bad in zip(raw, bad_text, strict=True)], pa.string())
+    names = _plain_names(raw)
+    bad_text: list[str | None] = [None] * len(raw)
+    if names is None:
+        bad_text = [_name_problem(name) for name in raw]
+        names = pa.array([None if bad else _text(name) for name, bad in zip(raw, bad_text, strict=True)],
+                         pa.string())
     escapes = pc.fill_null(pc.match_substring_regex(names, _ESCAPE), False).to_numpy(zero_copy_only=False)
     usable = pc.is_valid(names).to_numpy(zero_copy_only=False) & ~escapes
     problem: list[Reject | None] = [None] * len(entries)
@@ -427,9 +431,32 @@ def _images(coco: COCO, ids: np.ndarray, path: Path, prefix: str, duplicate: fro
     # The same escaping as `escape_template`, on the whole column: a detection image has no frame number.
     templates = pc.replace_substring(pc.replace_substring(names, "{", "{{"), "}", "}}")
     templates = pc.binary_join_element_wise(pa.scalar(prefix), templates, pa.scalar(""))
-    return _Images(problem=problem, template=templates.to_pylist(),
-                   width=[_size(img.get("width")) if img else None for img in entries],
-                   height=[_size(img.get("height")) if img else None for img in entries])
+    return _Images(problem=problem, template=templates.to_pylist(), width=_sizes(entries, "width"),
+                   height=_sizes(entries, "height"))
+
+
+def _plain_names(raw: list[object]) -> pa.Array | None:
+    """The file names as one Arrow column when every one is a non-empty string without NUL or lone surrogate (the
+    usual file: checked in C-level passes); None when any is not, for `_name_problem` to say which and why."""
+    if set(map(type, raw)) != {str}:
+        return None
+    try:
+        names = pa.array(raw, pa.string())
+    except (UnicodeEncodeError, pa.ArrowException):  # a lone surrogate cannot be UTF-8
+        return None
+    empty = len(names) and pc.min(pc.binary_length(names)).as_py() == 0
+    return None if empty or pc.any(pc.match_substring(names, "\x00")).as_py() else names
+
+
+def _sizes(entries: list[dict | None], key: str) -> list[int | None]:
+    """Each image's `key` ("width" / "height") as `_size` reads it; one C-level pass when all are positive ints."""
+    try:
+        values = list(map(itemgetter(key), entries))
+    except (KeyError, TypeError):  # an absent key or a missing image (None)
+        return [_size(img.get(key)) if img else None for img in entries]
+    if set(map(type, values)) <= {int} and (not values or 0 < min(values) and max(values) < _INT64[1]):
+        return values
+    return [_size(value) for value in values]
 
 
 def _name_problem(name: object) -> str | None:
@@ -471,7 +498,8 @@ def _tables(split: str, anns: _Annotations, keep: np.ndarray, classes: pa.Array,
     visible = visible_from_box(boxes)
     take = pa.array(image_index, pa.int64())
     frames = pa.table({
-        "sequence": names,
+        # The manifest's dictionary column, made directly: annotation ids are unique, one frame per sequence.
+        "sequence": pa.DictionaryArray.from_arrays(pa.array(np.arange(n, dtype=np.int32)), names),
         "frame": pa.array(np.zeros(n, np.int32)),
         "x": pa.array(boxes[:, 0]),
         "y": pa.array(boxes[:, 1]),

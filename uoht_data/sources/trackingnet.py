@@ -84,7 +84,7 @@ def _anno_files(root: Path, split: str, rejects: list[Reject]) -> list[tuple[str
             raise SourceError("chunk has no anno folder", anno)
         folder = str(anno)
         for name in _txt_files(anno):
-            path, stem = os.path.join(folder, name), name[:-4]
+            path, stem = f"{folder}/{name}", name[:-4]  # os.path.join: ~5 us more a file
             if not is_utf8(name):
                 rejects.append(Reject(None, printable(path), None, "anno file name is not UTF-8"))
             elif stem in seen:

@@ -1,0 +1,98 @@
+"""`--workers N > 1`: the shards of every source read on a pool of N processes created for one build.
+
+Processes, not threads: the per-file Python work of the readers holds the GIL. The pool starts its processes with
+"forkserver", not plain fork: pyarrow's threads may hold locks at the fork. A shard's result (Arrow tables, numpy
+arrays) comes back through files rather than the pool's pipe: the process pickles it with its large buffers out of
+band (pickle protocol 5) and writes each once into a file in a temp folder of the build; the driver memory-maps
+the files and unpickles the tables over the mappings without copying them. Through the pipe the ~470 MB of the
+full-scale video shards were copied four times (pickle, pipe write and read, unpickle), ~1.5 s of CPU on 2 cores.
+"""
+
+import importlib.abc
+import multiprocessing
+import os
+import pickle
+import sys
+import tempfile
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
+from functools import partial
+from typing import Any
+
+import pyarrow as pa
+
+from uoht_data.sources import ShardMap
+from uoht_data.workers import ensure_short_socket_dir
+
+_IN_BAND = 1 << 16  # bytes: smaller buffers stay inside the pickle (a file each would cost more than the copy)
+# (the pickle with the large buffers left out, one file per such buffer)
+_Spilled = tuple[bytes, list[str]]
+
+
+@contextmanager
+def process_shard_map(workers: int) -> Iterator[ShardMap]:
+    """A `ShardMap` over a pool of `workers` processes, open while the build runs; shards not yet started when
+    it closes after an error are not read."""
+    ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
+    with tempfile.TemporaryDirectory(prefix="uoht-shards-") as folder:
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"),
+                                   initializer=_without_pandas)
+        try:
+            yield partial(_mapped, pool, folder)
+        finally:
+            pool.shutdown(cancel_futures=True)
+
+
+def _mapped(pool: ProcessPoolExecutor, folder: str, read: Callable[[Any], Any], shards: list[Any]) -> Iterator[Any]:
+    """All shards submitted now; their results, in shard order, as they are consumed."""
+    spilled = pool.map(partial(_spill, read, folder), shards)
+    return (_unspill(result) for result in spilled)
+
+
+def _spill(read: Callable[[Any], Any], folder: str, shard: Any) -> _Spilled:  # noqa: ANN401
+    """In a pool process: read the shard; each large buffer of its result goes into its own file of `folder` (one
+    file each, so that a frames column's memory is freed on the driver once written, not held by its shard's
+    small sequence table)."""
+    buffers: list[pickle.PickleBuffer] = []
+
+    def out_of_band(buffer: pickle.PickleBuffer) -> bool:
+        if buffer.raw().nbytes < _IN_BAND:
+            return True  # pickle's contract: a true value keeps the buffer in band
+        buffers.append(buffer)
+        return False
+
+    head = pickle.dumps(read(shard), protocol=5, buffer_callback=out_of_band)
+    paths = []
+    for buffer in buffers:
+        fd, path = tempfile.mkstemp(dir=folder, suffix=".bin")
+        with os.fdopen(fd, "wb") as file:
+            file.write(buffer.raw())
+        paths.append(path)
+    return head, paths
+
+
+def _unspill(spilled: _Spilled) -> Any:  # noqa: ANN401
+    """On the driver: the result over memory maps of its files (removed at once; a mapping keeps its data)."""
+    head, paths = spilled
+    buffers = [pa.memory_map(path).read_buffer() for path in paths]
+    for path in paths:
+        os.remove(path)
+    return pickle.loads(head, buffers=buffers)
+
+
+class _NoPandas(importlib.abc.MetaPathFinder):
+    """An import finder that makes `import pandas` fail (pyarrow then works without its pandas integration)."""
+
+    def find_spec(self, name: str, path: object = None, target: object = None) -> None:
+        if name == "pandas" or name.startswith("pandas."):
+            raise ImportError("pandas is not used to read a shard")
+
+
+def _without_pandas() -> None:
+    """Pool-process initializer: pandas cannot be imported in this process. Nothing that reads a shard uses it, but
+    pyarrow imports it (when installed) on its first `pa.array` call: ~0.5 s of CPU in every process."""
+    sys.meta_path.insert(0, _NoPandas())
+
+
+__all__ = ["process_shard_map"]
