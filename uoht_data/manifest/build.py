@@ -51,7 +51,7 @@ class BuildResult:
 
 
 class StrictBuildError(CheckFailed):
-    """`--strict` build with at least one reject: nothing was written."""
+    """`--strict` build with at least one reject: nothing was installed (what was written aside is removed)."""
 
     def __init__(self, rejects: pa.Table, spec_path: Path | None) -> None:
         self.rejects = rejects
@@ -165,6 +165,7 @@ def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_ma
 
 
 def _assembled(plan: Plan, results: Iterator[object], source: SourceSpec, step: OnStep) -> SourceScan:
+    """The source's scan from its shards' results (waiting for them), reported as `scanned <source>`."""
     scan = plan.assemble(list(results))
     step(f"scanned {source.name}")
     return scan
