@@ -6,8 +6,11 @@ meta files), a COCO-2017-sized `instances_train2017.json` (118,287 images, 860,0
 RUOD (14,000 images, 74,903 boxes) and FishExtend (10,000 images, 30,000 boxes), plus the real LaSOT
 annotations from ../shared (3.5M frames). Then, in one run:
 
-1. `build_manifest` end to end with workers 1 and 2, with the time each source's scan takes (parse + validate) and
-   the write (the rest);
+1. `build_manifest` end to end with workers 1 (everything in this process) and 2 (the sources' shards read on a pool
+   of 2 processes while this one plans), with the wall time of each stage per source as the build reports it:
+   `plan` (list the sequences, decode the COCO-format JSONs), `read` (wait for the shards, assemble them), `frames`
+   (duplicate checks, domains, the frames' Parquet write, on a writer thread with workers 2), `rest` (sequences,
+   rejects, manifest.json, the swap), and the CPU seconds of this process;
 2. the baseline: what OSTrack's loaders do for the same files (pycocotools `COCO()` for the two COCO-format JSONs
    in their `__init__`, the per-file pandas / csv readers of pytracking's LaSOT, GOT-10k and TrackingNet classes for
    every sequence once);
@@ -156,30 +159,38 @@ def spec_for(roots: dict[str, Path], work: Path):  # noqa: ANN201 - a uoht Spec
     return parse_spec({"name": "full-scale", "sources": sources}, work / "full-scale.toml")
 
 
-def timed_build(spec, out: Path, workers: int) -> tuple[float, dict[str, float]]:  # noqa: ANN001
-    """Seconds of the whole build and per stage: each source's scan, then the write (the rest)."""
+def timed_build(spec, out: Path, workers: int) -> tuple[float, float, dict[str, dict[str, float]]]:  # noqa: ANN001
+    """(wall seconds, this process's CPU seconds, {stage: {source: wall seconds}}) of one build.
+
+    Stages, as the build reports them (`on_step`): `plan` (on the driver: list the sequences, decode COCO-format
+    JSONs), `read` (wait for the source's shards and assemble them), `frames` (duplicate checks, domains, and the
+    frames written, or handed to the writer thread with workers > 1), then `rest` (sequences, rejects, manifest.json,
+    the swap). With workers > 1 the shards of all sources are read on the pool while the driver plans, so a
+    source's `read` is the wait that is left.
+    """
     from uoht_data.manifest.build import build_manifest
-    from uoht_data.sources import ScanOptions
 
     marks: list[tuple[str, float]] = []
-
-    def on_source(source):  # noqa: ANN001, ANN202
-        marks.append((source.name, time.perf_counter()))
-        return ScanOptions(workers=workers)
-
-    start = time.perf_counter()
-    result = build_manifest(spec, out, workers=workers, on_source=on_source)
-    end = time.perf_counter()
-    stages = {}
-    for (name, t), (_, nxt) in zip(marks, [*marks[1:], ("", None)], strict=True):
-        stages[f"scan {name}"] = (nxt or float("nan")) - t
-    # the last source's scan ends when the tables start being written: not observable from outside, so the
-    # last scan and the write are reported together
-    last = marks[-1][0]
-    stages[f"scan {last} + write"] = end - marks[-1][1]
-    del stages[f"scan {last}"]
+    start, cpu = time.perf_counter(), time.process_time()
+    result = build_manifest(spec, out, workers=workers, on_step=lambda step: marks.append((step, time.perf_counter())))
+    end, cpu = time.perf_counter(), time.process_time() - cpu
     assert result.out == out.resolve()
-    return end - start, stages
+    names = {"planned": "plan", "scanned": "read", "frames": "frames"}
+    stages: dict[str, dict[str, float]] = {name: {} for name in names.values()}
+    stages["rest"] = {}
+    previous = start
+    for step, t in marks:
+        kind, _, source = step.partition(" ")
+        if kind in names:
+            stages[names[kind]][source] = t - previous
+            previous = t
+    stages["rest"]["all"] = end - max(t for step, t in marks if step.startswith("frames "))
+    return end - start, cpu, stages
+
+
+def show_stages(stages: dict[str, dict[str, float]]) -> str:
+    return "; ".join(f"{stage} " + ", ".join(f"{k} {v:.2f}" for k, v in times.items())
+                     for stage, times in stages.items())
 
 
 def baseline(roots: dict[str, Path]) -> dict[str, float]:
@@ -324,9 +335,9 @@ def main() -> None:
     out = args.work / "manifest"
     totals = {}
     for workers in (1, 2):
-        totals[workers], stages = timed_build(spec, out, workers)
-        print(f"uoht build, --workers {workers}: {totals[workers]:.2f} s  ("
-              + ", ".join(f"{k} {v:.2f}" for k, v in stages.items()) + ")")
+        totals[workers], cpu, stages = timed_build(spec, out, workers)
+        print(f"uoht build, --workers {workers}: {totals[workers]:.2f} s wall, {cpu:.2f} s CPU in this process "
+              f"({show_stages(stages)})")
     manifest = load_manifest(out)
     frames = int(sum(s["frames"] for s in manifest.info["sources"].values()))
     arrow = manifest.sequences.nbytes + manifest.frames.nbytes

@@ -8,10 +8,11 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
-from conftest import write_spec
+from conftest import parquet_tables, six_sources, write_spec
 
 from uoht_data.errors import ManifestError, SourceError
 from uoht_data.layouts import write_lasot_sequence
+from uoht_data.manifest import schema
 from uoht_data.manifest.build import StrictBuildError, build_manifest
 from uoht_data.manifest.load import load_manifest
 from uoht_data.spec import load_spec
@@ -125,3 +126,37 @@ def test_loading_and_indexing_a_manifest_imports_neither_pandas_nor_torch(tmp_pa
             "print('pandas' in sys.modules, 'torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False"]
+
+
+def test_a_process_pool_build_writes_the_in_process_tables_row_for_row(tmp_path: Path) -> None:
+    """--workers 2: every source cut into shards read by a process pool (one sequence or image list per shard here,
+    some shards rejected whole), assembled into the tables --workers 1 writes in one shard per source."""
+    spec = load_spec(six_sources(tmp_path / "data"))
+    one = build_manifest(spec, tmp_path / "one", workers=1)
+    pool = build_manifest(spec, tmp_path / "pool", workers=2)
+    assert pool.summaries == one.summaries and [s.sequences for s in one.summaries] == [1, 2, 3, 2, 3, 2]
+    assert pool.rejects.equals(one.rejects) and one.rejects.num_rows >= 6
+    expected, got = parquet_tables(tmp_path / "one"), parquet_tables(tmp_path / "pool")
+    assert sorted(got) == sorted(expected) and len(expected) == 8 and schema.REJECTS_FILE in got
+    for name, table in expected.items():
+        assert got[name].equals(table), name
+
+
+def test_large_shard_results_come_back_from_the_pool_through_files_intact(tmp_path: Path) -> None:
+    """Columns of 64 KiB and more come back from a pool process through memory-mapped files (not the pipe): a
+    TrackingNet source with 20,000-frame sequences gives the boxes --workers 1 gives, to the bit."""
+    from uoht_data.layouts import write_trackingnet_sequence
+
+    rng = np.random.default_rng(3)
+    for i in range(3):
+        boxes = rng.uniform([0, 0, 1, 1], [600, 400, 90, 90], size=(20_000, 4))
+        write_trackingnet_sequence(tmp_path / "tn", f"TRAIN_{i}", f"long-{i}", boxes)
+    body = f'[[sources]]\nkind = "trackingnet"\nroot = "{tmp_path / "tn"}"\nverify_images = false\n'
+    spec = load_spec(write_spec(tmp_path / "spec.toml", body))
+    build_manifest(spec, tmp_path / "one", workers=1)
+    build_manifest(spec, tmp_path / "pool", workers=2)
+    expected, got = parquet_tables(tmp_path / "one"), parquet_tables(tmp_path / "pool")
+    frames = expected["frames/source=trackingnet/part-0.parquet"]
+    assert frames.num_rows == 60_000 and frames.column("x").nbytes >= 3 * 2**16
+    for name, table in expected.items():
+        assert got[name].equals(table), name
