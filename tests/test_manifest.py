@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -160,3 +161,27 @@ def test_large_shard_results_come_back_from_the_pool_through_files_intact(tmp_pa
     assert frames.num_rows == 60_000 and frames.column("x").nbytes >= 3 * 2**16
     for name, table in expected.items():
         assert got[name].equals(table), name
+
+
+def test_a_pool_process_that_dies_is_one_error_naming_the_source(tmp_path: Path) -> None:
+    """A pool process killed mid-shard (here it exits at once) ends the pool's map with ShardFailed, not
+    BrokenProcessPool, and the build re-raises it as a SourceError that names the source and its root."""
+    import os
+
+    from uoht_data.errors import ShardFailed
+    from uoht_data.manifest.build import _assembled
+    from uoht_data.manifest.process_pool import process_shard_map
+    from uoht_data.sources import Plan
+
+    with process_shard_map(2) as mapped, pytest.raises(ShardFailed, match="pool process died"):
+        list(mapped(os._exit, [3]))
+    source = load_spec(_two_sources(tmp_path)).sources[0]
+
+    def died() -> Iterator[object]:
+        raise ShardFailed("a pool process died while reading a shard")
+        yield
+
+    plan = Plan(shards=[0], read=abs, assemble=lambda results: results)
+    with pytest.raises(SourceError, match=r"source 'a' \(lasot\): a pool process died") as caught:
+        _assembled(plan, died(), source, lambda _: None)
+    assert caught.value.path == source.root and not isinstance(caught.value, ShardFailed)

@@ -125,3 +125,21 @@ def test_flag_values_above_the_maximum_are_rejected(tmp_path: Path) -> None:
     path.write_bytes(b"8\n9\n")
     values, reject = read_flags(path, "s", 2, b"\n", max_value=8)
     assert reject.line == 2 and reject.reason == "flag 2 is 9, expected 0..8"
+
+
+def test_float_boxes_round_as_a_direct_float32_parse_would(tmp_path: Path) -> None:
+    """Float boxes are parsed as float64 and then rounded to float32 (faster than pyarrow's float32 parse). A double
+    rounding could differ from the correctly rounded float32 by one ulp; on every value 0000.00 .. 9999.99 (the
+    annotation files' kind of number) it does not: the boxes equal pyarrow's own float32 parse of the same file.
+    (Checked beyond the suite on every ddd.dddd and dddd.ddd too, 10M values each.)"""
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+
+    values = np.char.mod("%.2f", np.arange(1_000_000) / 100).reshape(-1, 4)
+    path = tmp_path / "boxes.txt"
+    path.write_bytes(("\n".join(",".join(row) for row in values) + "\n").encode())
+    (parsed,) = read_box_files([path], ["seq"])
+    direct = pacsv.read_csv(path, read_options=pacsv.ReadOptions(column_names=list("xywh")),
+                            convert_options=pacsv.ConvertOptions(column_types=dict.fromkeys("xywh", pa.float32())))
+    assert parsed.reject is None and parsed.boxes.dtype == np.float32
+    np.testing.assert_array_equal(parsed.boxes, np.column_stack([direct.column(c).to_numpy() for c in "xywh"]))

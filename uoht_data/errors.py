@@ -29,6 +29,11 @@ class SourceError(UohtError):
     """A dataset source cannot be read at all (missing root, broken JSON); the build stops (exit code 2)."""
 
 
+class ShardFailed(SourceError):
+    """A process or Ray task reading a shard of a source died or failed outside uoht's own checks; the build names
+    the source (`build_manifest` re-raises it as a SourceError about the source's root)."""
+
+
 class ManifestError(UohtError):
     """A built manifest folder is missing, incomplete or inconsistent."""
 

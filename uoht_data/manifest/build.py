@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 from uoht_data import __version__
 from uoht_data._arrow import to_numpy
 from uoht_data.domain import assign_domains, read_overrides
-from uoht_data.errors import CheckFailed, SourceError, UohtError
+from uoht_data.errors import CheckFailed, ShardFailed, SourceError, UohtError
 from uoht_data.manifest import schema
 from uoht_data.manifest.install import OnStep, check_replaceable, install, recover, temp_path
 from uoht_data.manifest.process_pool import process_shard_map
@@ -166,7 +166,10 @@ def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_ma
 
 def _assembled(plan: Plan, results: Iterator[object], source: SourceSpec, step: OnStep) -> SourceScan:
     """The source's scan from its shards' results (waiting for them), reported as `scanned <source>`."""
-    scan = plan.assemble(list(results))
+    try:
+        scan = plan.assemble(list(results))
+    except ShardFailed as exc:
+        raise SourceError(f"source {source.name!r} ({source.kind}): {exc.message}", source.root) from None
     step(f"scanned {source.name}")
     return scan
 

@@ -16,12 +16,14 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from functools import partial
 from typing import Any
 
 import pyarrow as pa
 
+from uoht_data.errors import ShardFailed
 from uoht_data.sources import ShardMap
 from uoht_data.workers import ensure_short_socket_dir
 
@@ -47,7 +49,16 @@ def process_shard_map(workers: int) -> Iterator[ShardMap]:
 def _mapped(pool: ProcessPoolExecutor, folder: str, read: Callable[[Any], Any], shards: list[Any]) -> Iterator[Any]:
     """All shards submitted now; their results, in shard order, as they are consumed."""
     spilled = pool.map(partial(_spill, read, folder), shards)
-    return (_unspill(result) for result in spilled)
+
+    def results() -> Iterator[Any]:
+        try:
+            for result in spilled:
+                yield _unspill(result)
+        except BrokenProcessPool:
+            raise ShardFailed("a pool process died while reading a shard (killed, or out of memory?); "
+                              "rerun with --workers 1 to read in this process") from None
+
+    return results()
 
 
 def _spill(read: Callable[[Any], Any], folder: str, shard: Any) -> _Spilled:  # noqa: ANN401

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
-from uoht_data.errors import SourceError, UohtError
+from uoht_data.errors import ShardFailed, UohtError
 from uoht_data.sources import ShardMap
 
 # Ray puts its sockets at <temp>/ray/session_<date>_<time>_<us>_<pid>/sockets/plasma_store: ~70 bytes below <temp>,
@@ -79,7 +79,7 @@ def _result(ray: Any, ref: Any) -> Any:  # noqa: ANN401
     except ray.exceptions.RayTaskError as exc:
         if isinstance(exc.cause, UohtError):
             raise exc.cause from None
-        raise SourceError(f"a shard's Ray task failed: {exc.cause!r}", None) from None
+        raise ShardFailed(f"a shard's Ray task failed: {exc.cause!r}") from None
 
 
 __all__ = ["SHARDS_PER_CPU", "local_temp_dir", "ray_shard_map"]
