@@ -295,3 +295,20 @@ def test_literal_makes_one_printable_line_of_any_text() -> None:
     name = b"seq\xff[/b]\nnext".decode("utf-8", "surrogateescape")  # as os.listdir returns a non-UTF-8 name
     assert literal(name) == "seq\\xff[/b]\\nnext"
     assert literal("json \ud800 NUL \x00") == "json \\ud800 NUL \\x00"
+
+
+def test_ctrl_c_while_the_cli_imports_is_one_line_and_exit_130() -> None:
+    """The console script's entry (`uoht_cli.entry:main`) with Ctrl-C arriving while `uoht_cli.app` imports (made
+    to happen there by an import hook, not by timing a signal)."""
+    code = ("import sys\n"
+            "class Interrupt:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'uoht_cli.app':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            "from uoht_cli.entry import main\n"
+            "main()\n")
+    done = subprocess.run([sys.executable, "-c", code, "--version"], capture_output=True, text=True)
+    assert (done.returncode, done.stderr, done.stdout) == (130, "error: interrupted\n", "")
+    version = subprocess.run([UOHT, "--version"], capture_output=True, text=True)
+    assert version.returncode == 0 and version.stdout.startswith("uoht ") and not version.stderr
