@@ -1,6 +1,7 @@
 """Manifest build and load: schema, atomic replacement, safety of the output folder, zero-copy slices."""
 
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Iterator
@@ -185,3 +186,29 @@ def test_a_pool_process_that_dies_is_one_error_naming_the_source(tmp_path: Path)
     with pytest.raises(SourceError, match=r"source 'a' \(lasot\): a pool process died") as caught:
         _assembled(plan, died(), source, lambda _: None)
     assert caught.value.path == source.root and not isinstance(caught.value, ShardFailed)
+
+
+@pytest.mark.skipif(not hasattr(os, "pidfd_open"), reason="pidfd_open is Linux-only")
+def test_a_pool_process_ends_with_a_killed_build_and_removes_its_spill_folder(tmp_path: Path) -> None:
+    """A build killed with SIGKILL cannot shut its pool down: each pool process watches the build's process and
+    ends, removing the shard spill folder, once it is gone (else it waits on its call queue forever)."""
+    import signal
+
+    folder = tmp_path / "spill"
+    folder.mkdir()
+    (folder / "shard.bin").write_bytes(b"x")
+    driver = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(600)"])
+    code = ("import sys, time\nfrom uoht_data.manifest.process_pool import _exit_with\n"
+            "_exit_with(int(sys.argv[1]), sys.argv[2])\nprint('watching', flush=True)\ntime.sleep(600)\n")
+    pool_process = subprocess.Popen([sys.executable, "-c", code, str(driver.pid), str(folder)], stdout=subprocess.PIPE,
+                                    text=True)
+    try:
+        assert pool_process.stdout.readline() == "watching\n"
+        driver.send_signal(signal.SIGKILL)
+        driver.wait()
+        assert pool_process.wait(timeout=60) == 1  # a hang guard, not a time limit: it ends at once
+        assert not folder.exists()
+    finally:
+        for process in (driver, pool_process):
+            process.kill()
+            process.wait()

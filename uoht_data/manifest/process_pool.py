@@ -12,8 +12,11 @@ import importlib.abc
 import multiprocessing
 import os
 import pickle
+import select
+import shutil
 import sys
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -37,9 +40,10 @@ def process_shard_map(workers: int) -> Iterator[ShardMap]:
     """A `ShardMap` over a pool of `workers` processes, open while the build runs; shards not yet started when
     it closes after an error are not read."""
     ensure_short_socket_dir()  # the forkserver's Unix socket, under a long TMPDIR
+    context = multiprocessing.get_context("forkserver")
     with tempfile.TemporaryDirectory(prefix="uoht-shards-") as folder:
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("forkserver"),
-                                   initializer=_without_pandas)
+        pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_pool_process,
+                                   initargs=(os.getpid(), folder))
         try:
             yield partial(_mapped, pool, folder)
         finally:
@@ -100,10 +104,32 @@ class _NoPandas(importlib.abc.MetaPathFinder):
             raise ImportError("pandas is not used to read a shard")
 
 
-def _without_pandas() -> None:
-    """Pool-process initializer: pandas cannot be imported in this process. Nothing that reads a shard uses it, but
-    pyarrow imports it (when installed) on its first `pa.array` call: ~0.5 s of CPU in every process."""
+def _pool_process(driver: int, folder: str) -> None:
+    """Pool-process initializer: pandas cannot be imported here (nothing that reads a shard uses it, but pyarrow
+    imports it, when installed, on its first `pa.array` call: ~0.5 s of CPU in every process), and the process
+    ends when the build's process does."""
     sys.meta_path.insert(0, _NoPandas())
+    _exit_with(driver, folder)
+
+
+def _exit_with(driver: int, folder: str) -> None:
+    """End this process, and remove the build's spill `folder`, as soon as process `driver` ends, however it ends.
+
+    A pool process otherwise outlives a build killed with SIGKILL (or by the OOM killer) forever: it waits on a call
+    queue whose write end it holds itself, and it keeps the forkserver alive. A pidfd becomes readable when its
+    process exits (Linux >= 5.3); where there is none (other systems), the pool processes are left to the OS.
+    """
+    try:
+        watched = os.pidfd_open(driver)
+    except (AttributeError, OSError):
+        return
+
+    def wait() -> None:
+        select.select([watched], [], [])
+        shutil.rmtree(folder, ignore_errors=True)
+        os._exit(1)
+
+    threading.Thread(target=wait, name="uoht-driver-watch", daemon=True).start()
 
 
 __all__ = ["process_shard_map"]
