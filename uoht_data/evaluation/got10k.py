@@ -24,8 +24,8 @@ import numpy as np
 
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import read_boxes
+from uoht_data.sources import ScanOptions, scan
 from uoht_data.sources import got10k as got10k_source
-from uoht_data.sources._common import ScanOptions
 from uoht_data.spec import SourceSpec
 
 SR_THRESHOLDS = (0.5, 0.75)  # GOT-10k's reported success rates (IoU strictly above)
@@ -63,18 +63,18 @@ def read_val_split(root: str | Path, split: str = "val") -> list[Got10kSequence]
     """
     root = Path(root)
     spec = SourceSpec(kind="got10k", name=f"got10k-{split}", root=root, split=split, verify_images=False)
-    scan = got10k_source.scan(spec, ScanOptions())  # a SourceError (missing root or list) is a UohtError too
-    read = set(scan.sequences.column("sequence").to_pylist())
-    dropped = [r for r in scan.rejects if r.sequence not in read]
+    source_scan = scan(spec, ScanOptions())  # a SourceError (missing root or list) is a UohtError too
+    read = set(source_scan.sequences.column("sequence").to_pylist())
+    dropped = [r for r in source_scan.rejects if r.sequence not in read]
     if dropped:
         first = dropped[0]
         raise BenchmarkError(f"GOT-10k {split} sequence {first.sequence}: {first.reason}", first.path, first.line)
-    frames = scan.frames
-    counts = scan.sequences.column("num_frames").to_numpy()
+    frames = source_scan.frames
+    counts = source_scan.sequences.column("num_frames").to_numpy()
     starts = np.concatenate([[0], np.cumsum(counts)])
     scored = frames.column("cover").to_numpy() > 0  # the toolkit's rule; absent frames have cover 0
     out: list[Got10kSequence] = []
-    for k, name in enumerate(scan.sequences.column("sequence").to_pylist()):
+    for k, name in enumerate(source_scan.sequences.column("sequence").to_pylist()):
         part = slice(starts[k], starts[k + 1])
         resolution = read_resolution(root / split / name / got10k_source.META_FILE)
         # The reader keeps float32 boxes (manifest precision); the toolkit scores float64 ones, so re-read them.

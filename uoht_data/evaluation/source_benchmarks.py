@@ -21,9 +21,9 @@ from pathlib import Path
 from uoht_data.errors import BenchmarkError
 from uoht_data.evaluation.benchmarks import Benchmark, SequenceInfo, load_benchmark
 from uoht_data.images import list_frames
+from uoht_data.sources import ScanOptions, SourceScan, scan
 from uoht_data.sources import got10k as got10k_source
 from uoht_data.sources import lasot as lasot_source
-from uoht_data.sources._common import ScanOptions, SourceScan
 from uoht_data.spec import SourceSpec
 
 SOURCE_BENCHMARKS = ("lasot", "got10k-val", "got10k-test", "trackingnet-test")
@@ -43,7 +43,7 @@ def lasot_test(root: str | Path) -> Benchmark:
     root = Path(root)
     names = sorted(lasot_source.test_sequences(), key=lambda n: (n.rsplit("-", 1)[0], int(n.rsplit("-", 1)[1])))
     spec = SourceSpec(kind="lasot", name="lasot", root=root, split="test", verify_images=False)
-    lengths = _checked(lasot_source.scan(spec, ScanOptions()), set(names), "LaSOT test")
+    lengths = _checked(scan(spec, ScanOptions()), set(names), "LaSOT test")
     sequences = {}
     for name in names:
         folder = f"{name.rsplit('-', 1)[0]}/{name}"
@@ -59,7 +59,7 @@ def got10k_val(root: str | Path) -> Benchmark:
     _, _, picked = got10k_source.select(root, "val")
     names = [name for _, name in picked]
     spec = SourceSpec(kind="got10k", name="got10k-val", root=root, split="val", verify_images=False)
-    lengths = _checked(got10k_source.scan(spec, ScanOptions()), set(names), "GOT-10k val")
+    lengths = _checked(scan(spec, ScanOptions()), set(names), "GOT-10k val")
     sequences = {n: SequenceInfo(n, f"val/{n}", f"val/{n}/groundtruth.txt", "jpg", lengths.get(n, 0)) for n in names}
     return Benchmark("got10k-val", sequences, {"all": tuple(names)})
 

@@ -1,5 +1,5 @@
 """Dataset readers, one module per official on-disk layout, all with the shape `plan(source, options) -> Plan` (shards,
-a per-shard read, an assemble step: see `_common`) and `scan(source, options) -> SourceScan` (the plan run here)."""
+a per-shard read, an assemble step: see `_common`); `scan` runs a source's plan in this process."""
 
 from collections.abc import Callable
 
@@ -18,6 +18,12 @@ READERS: dict[str, Reader] = {
     "fishextend": fishextend.plan,
 }
 
+
+def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
+    """Read one source whole: its reader's plan, the shards read through `options.map` (here, by default)."""
+    return run(READERS[source.kind](source, options), options)
+
+
 # The on-disk layout each kind expects, for the error of a source that yields no sequence.
 LAYOUTS: dict[str, str] = {
     "lasot": "<root>/<class>/<class>-<n>/groundtruth.txt with full_occlusion.txt, out_of_view.txt and img/",
@@ -28,4 +34,5 @@ LAYOUTS: dict[str, str] = {
     "fishextend": "<root>/annotations/<split>.json and <root>/images/",
 }
 
-__all__ = ["LAYOUTS", "READERS", "Plan", "Reader", "Reject", "ScanOptions", "ShardMap", "SourceScan", "run", "submit"]
+__all__ = ["LAYOUTS", "READERS", "Plan", "Reader", "Reject", "ScanOptions", "ShardMap", "SourceScan", "run", "scan",
+           "submit"]

@@ -30,7 +30,7 @@ from pycocotools.coco import COCO
 
 from uoht_data.errors import SourceError
 from uoht_data.names import is_utf8, printable
-from uoht_data.sources._common import Plan, Reject, ScanOptions, SourceScan, quote, run, split, visible_from_box
+from uoht_data.sources._common import Plan, Reject, ScanOptions, SourceScan, quote, split, visible_from_box
 from uoht_data.sources._frames import image_size
 from uoht_data.spec import SourceSpec
 
@@ -532,9 +532,5 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     return plan_instances(source, annotations, images, options)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read a COCO 2014/2017 split (see `plan`)."""
-    return run(plan(source, options), options)
 
-
-__all__ = ["check_images", "load_instances", "plan", "plan_instances", "read_instances", "scan"]
+__all__ = ["check_images", "load_instances", "plan", "plan_instances", "read_instances"]

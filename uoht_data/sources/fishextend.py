@@ -3,7 +3,7 @@ public fish sets. Category ids may start at 0. One one-frame sequence per annota
 """
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Plan, ScanOptions, SourceScan, run
+from uoht_data.sources._common import Plan, ScanOptions
 from uoht_data.sources.coco import plan_instances
 from uoht_data.spec import SourceSpec
 
@@ -17,9 +17,5 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     return plan_instances(source, annotations, images, options)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read the FishExtend split (see `plan`)."""
-    return run(plan(source, options), options)
 
-
-__all__ = ["plan", "scan"]
+__all__ = ["plan"]

@@ -22,12 +22,10 @@ from uoht_data.sources._common import (
     Plan,
     Reject,
     ScanOptions,
-    SourceScan,
     VideoSequence,
     VideoShard,
     assemble_videos,
     quote,
-    run,
     split,
     visible_from_box,
 )
@@ -167,10 +165,6 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     return video_shard(root, parsed, rejects, verify, workers)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the split; sequences with a missing folder or malformed files are left out."""
-    return run(plan(source, options), options)
-
 
 def _read_sequence(name: str, seq_dir: str, folder: str, box_file: BoxFile, split: str,
                    rejects: list[Reject]) -> VideoSequence | None:
@@ -216,5 +210,5 @@ def _read_meta(path: str, sequence: str, rejects: list[Reject]) -> dict[str, str
 
 
 
-__all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "plan", "read_list", "read_shard", "scan", "select",
+__all__ = ["LABELS", "META_KEYS", "SPLITS", "parse_meta_info", "plan", "read_list", "read_shard", "select",
            "split_indices", "vot_excluded"]

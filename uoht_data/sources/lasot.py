@@ -17,11 +17,9 @@ from uoht_data.sources._common import (
     Plan,
     Reject,
     ScanOptions,
-    SourceScan,
     VideoSequence,
     VideoShard,
     assemble_videos,
-    run,
     split,
     visible_from_box,
 )
@@ -112,9 +110,5 @@ def read_shard(shard: tuple[str, list[tuple[str, str]], bool, int]) -> VideoShar
     return video_shard(root, parsed, rejects, verify, workers)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the split; malformed sequences are left out and recorded."""
-    return run(plan(source, options), options)
 
-
-__all__ = ["plan", "read_shard", "scan", "test_sequences"]
+__all__ = ["plan", "read_shard", "test_sequences"]

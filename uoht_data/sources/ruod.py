@@ -11,7 +11,7 @@ starfish, fish, corals, diver, cuttlefish, turtle, jellyfish.
 from pathlib import Path
 
 from uoht_data.errors import SourceError
-from uoht_data.sources._common import Plan, ScanOptions, SourceScan, run
+from uoht_data.sources._common import Plan, ScanOptions
 from uoht_data.sources.coco import plan_instances
 from uoht_data.spec import SourceSpec
 
@@ -45,9 +45,5 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
     return plan_instances(source, annotations, images, options)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read the RUOD split (see `plan`)."""
-    return run(plan(source, options), options)
 
-
-__all__ = ["LAYOUTS", "find_layout", "plan", "scan"]
+__all__ = ["LAYOUTS", "find_layout", "plan"]

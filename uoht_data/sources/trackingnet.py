@@ -18,12 +18,10 @@ from uoht_data.sources._common import (
     Plan,
     Reject,
     ScanOptions,
-    SourceScan,
     VideoSequence,
     VideoShard,
     assemble_videos,
     escape_template,
-    run,
     split,
     visible_from_box,
 )
@@ -128,9 +126,5 @@ def read_shard(shard: tuple[str, list[tuple[str, str]], dict[str, str], bool, in
     return video_shard(root, parsed, rejects, verify, workers)
 
 
-def scan(source: SourceSpec, options: ScanOptions) -> SourceScan:
-    """Read every sequence of the chosen chunks; sequences with a malformed anno file are left out."""
-    return run(plan(source, options), options)
 
-
-__all__ = ["chunks", "plan", "read_class_map", "read_shard", "scan"]
+__all__ = ["chunks", "plan", "read_class_map", "read_shard"]
