@@ -6,7 +6,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -99,9 +99,8 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
         tmp.mkdir(parents=True)
         # Writer threads with workers > 1: pyarrow writes without the GIL, beside the next source's assembly and,
         # for the last source's frames, beside the sequences' write.
-        with ThreadPoolExecutor(max(1, workers)) as writer:
-            scans, writes = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step,
-                                                   writer if workers > 1 else None)
+        with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as writer:
+            scans, writes = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step, writer)
             rejects = _rejects_table(scans)
             if strict and rejects.num_rows:
                 raise StrictBuildError(rejects, spec.path)
