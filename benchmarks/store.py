@@ -35,10 +35,12 @@ Run: python benchmarks/store.py [--work /tmp/uoht-store-bench] [--fraction 0.004
 """
 
 import argparse
+import mmap
 import os
 import shutil
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 
@@ -50,6 +52,7 @@ POOL = 48  # distinct frames the files are copies of
 SIZE = (1280, 720)  # LaSOT's usual frame size (width, height)
 DROP_CACHES = Path("/proc/sys/vm/drop_caches")
 PREFETCH = 32  # frames asked for at once: a batch of 16 pairs
+DISK_THREADS = 16  # the disk-alone reads in flight (1, 4, 8, 16, 32, 64 measured: 16 and 32 read fastest)
 
 
 def _pool(rng: np.random.Generator, size: tuple[int, int]) -> list[bytes]:
@@ -159,11 +162,11 @@ def read_store(store, frames: list[tuple[int, int]]) -> int:  # noqa: ANN001 - a
     return sum(len(store.frame_bytes(row, frame)) for row, frame in frames)
 
 
-def read_store_prefetched(store, frames: list[tuple[int, int]]) -> int:  # noqa: ANN001 - a FrameStore
-    """As a loader that knows its next batch: the batch's reads asked for at once, then each frame checked."""
+def read_store_prefetched(store, frames: list[tuple[int, int]], depth: int) -> int:  # noqa: ANN001 - a FrameStore
+    """As a loader that knows its next `depth` frames: their reads asked for at once, then each frame checked."""
     total = 0
-    for start in range(0, len(frames), PREFETCH):
-        batch = frames[start:start + PREFETCH]
+    for start in range(0, len(frames), depth):
+        batch = frames[start:start + depth]
         store.prefetch(batch)
         total += sum(len(store.frame_bytes(row, frame)) for row, frame in batch)
     return total
@@ -192,10 +195,59 @@ def read_with_pyarrow(root: Path, frames: list[tuple[int, int]], counts: np.ndar
     return total
 
 
-def timed(fn) -> float:  # noqa: ANN001
-    started = time.perf_counter()
+def extents(root: Path, frames: list[tuple[int, int]], counts: np.ndarray) -> list[tuple[Path, int, int]]:
+    """(shard file, offset, length) of each frame, in the order read, from the index alone."""
+    import pyarrow.parquet as pq
+
+    index = pq.read_table(root / "index.parquet", columns=["shard", "offset", "length"])
+    shard, offset, length = (index.column(name).to_numpy() for name in ("shard", "offset", "length"))
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    at = [int(starts[row] + frame) for row, frame in frames]
+    return [(root / f"shard-{int(shard[k]):05d}.bin", int(offset[k]), int(length[k])) for k in at]
+
+
+def read_disk(ranges: list[tuple[Path, int, int]]) -> int:
+    """The disk alone: the frames' byte ranges (each rounded up to whole 4 KB pages, as a page-cache read also
+    reads them; the offsets are aligned already) read with O_DIRECT, past the page cache, nothing checked, by
+    `DISK_THREADS` threads, the k-th taking every `DISK_THREADS`-th range in order into one buffer of its own. The
+    fastest of the stdlib's ways to read them measured on this disk: a pread loop (queue depth 1), preads from 8 or
+    32 threads, posix_fadvise(WILLNEED) or madvise batches of 32 or 128 then reads all read them slower, and pay the
+    page cache's CPU."""
+    fds = {path: os.open(path, os.O_RDONLY | os.O_DIRECT | os.O_CLOEXEC) for path in {path for path, _, _ in ranges}}
+    page = mmap.PAGESIZE
+
+    def part(first: int) -> int:
+        buffer = mmap.mmap(-1, 1 << 20)  # page-aligned, as O_DIRECT needs
+        total = 0
+        for path, offset, length in ranges[first::DISK_THREADS]:
+            size = -(-(offset % page + length) // page) * page
+            if len(buffer) < size:
+                buffer = mmap.mmap(-1, size)
+            total += os.preadv(fds[path], [memoryview(buffer)[:size]], offset - offset % page)
+        return total
+
+    try:
+        with ThreadPoolExecutor(DISK_THREADS) as pool:
+            return sum(pool.map(part, range(DISK_THREADS)))
+    finally:
+        for fd in fds.values():
+            os.close(fd)
+
+
+def direct_reads(folder: Path) -> str | None:
+    """None when files under `folder` can be read with O_DIRECT, else why not (a tmpfs such as /dev/shm)."""
+    try:
+        os.close(os.open(next(folder.glob("shard-*.bin")), os.O_RDONLY | os.O_DIRECT))
+    except OSError as exc:
+        return exc.strerror
+    return None
+
+
+def timed(fn) -> tuple[float, float]:  # noqa: ANN001
+    """(wall seconds, this process's CPU seconds: user and system, its threads' too) of `fn()`."""
+    started, cpu = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - started
+    return time.perf_counter() - started, time.process_time() - cpu
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -238,6 +290,8 @@ def main() -> None:
     parser.add_argument("--frame-size", type=_size, default=SIZE, metavar="WxH", help="the JPEGs' size "
                         "(default 1280x720)")
     parser.add_argument("--reads", type=int, default=3000, help="random frames read per measurement")
+    parser.add_argument("--prefetch", type=int, nargs="+", default=[PREFETCH], metavar="N", help="the frames "
+                        f"FrameStore.prefetch is given at once, one row each (default {PREFETCH}: a batch of 16 pairs)")
     parser.add_argument("--keep", action="store_true", help="keep the generated data and stores")
     parser.add_argument("--stores", type=Path, help="where the packs write their stores (default: --work); a "
                         "tmpfs such as /dev/shm takes the disk's write speed out of the pack figures")
@@ -301,12 +355,21 @@ def main() -> None:
     readers = {  # name: (files evicted first, what is made before (untimed), the read)
         "files (today: open, read, close)": (files, lambda: None, lambda _: read_files(paths)),
         "store, frame_bytes one at a time": (shards, opened, lambda store: read_store(store, picks)),
-        f"store, prefetch({PREFETCH}) then frame_bytes": (shards, opened,
-                                                        lambda store: read_store_prefetched(store, picks)),
-        "pyarrow index + pread, no check": (shards, lambda: None,
-                                              lambda _: read_with_pyarrow(store_root, picks, counts)),
     }
+    for depth in args.prefetch:
+        readers[f"store, prefetch({depth}) then frame_bytes"] = (
+            shards, opened, partial(lambda depth, store: read_store_prefetched(store, picks, depth), depth))
+    readers["pyarrow index + pread, no check"] = (shards, lambda: None,
+                                                  lambda _: read_with_pyarrow(store_root, picks, counts))
+    disk = "the disk alone (O_DIRECT, same bytes)"  # no page cache: its cold figure is the hardware's, never warm
+    refused = direct_reads(store_root)
+    if refused:
+        print(f"  ({disk}: not measured, O_DIRECT is refused here: {refused})")
+    else:
+        ranges = extents(store_root, picks, counts)
+        readers[disk] = (shards, lambda: None, lambda _: read_disk(ranges))
     best: dict[tuple[str, str], float] = {}
+    cpus: dict[tuple[str, str], float] = {}  # the CPU time of the fastest run
     for _ in range(2):
         for name, (evicted, setup, read) in readers.items():
             for cold in [cache for cache in caches if cache != "warm"]:
@@ -314,21 +377,33 @@ def main() -> None:
                 evict(evicted)
                 if cold == "dropped":
                     drop_caches(args.drop_caches)
-                for cache in (cold, "warm"):
-                    seconds = timed(partial(read, state))
-                    best[name, cache] = min(best.get((name, cache), seconds), seconds)
+                for cache in (cold, "warm") if name != disk else (cold,):
+                    seconds, cpu = timed(partial(read, state))
+                    if seconds < best.get((name, cache), np.inf):
+                        best[name, cache], cpus[name, cache] = seconds, cpu
                 del state
     for cache in caches:
         base = best[next(iter(readers)), cache]
         for name in readers:
+            if (name, cache) not in best:
+                continue
             seconds = best[name, cache]
             print(f"  {cache:<7}  {name:<40} {args.reads / seconds:8.0f} frames/s  {seconds / args.reads * 1e6:7.1f} "
-                  f"us each  {base / seconds:5.2f}x the files")
+                  f"us each ({cpus[name, cache] / args.reads * 1e6:5.1f} CPU)  {base / seconds:5.2f}x the files")
+    stored = [name for name in readers if name.startswith("store, ")]
     for cold in [cache for cache in caches if cache != "warm"]:
-        for name in list(readers)[1:3]:
-            speedup = best[next(iter(readers)), cold] / best[name, cold]
+        files_time = best[next(iter(readers)), cold]
+        for name in stored:
+            speedup = files_time / best[name, cold]
             print(f"  goal ({cold}), {name}: >= 5x faster than the files: {'met' if speedup >= 5 else 'NOT met'} "
                   f"({speedup:.2f}x, best of 2)")
+        if (disk, cold) in best:
+            ceiling = files_time / best[disk, cold]
+            fastest = min(best[name, cold] for name in stored)
+            print(f"  ceiling ({cold}): the disk alone reads these bytes {ceiling:.2f}x faster than the files "
+                  f"(5x {'possible' if ceiling >= 5 else 'IMPOSSIBLE on this disk'}); the fastest store read takes "
+                  f"{fastest / best[disk, cold]:.2f}x the disk's time")
+    print("  load averages at the end (1, 5, 15 min): " + ", ".join(f"{load:.1f}" for load in os.getloadavg()))
     if not args.keep:
         shutil.rmtree(store_root)
 
