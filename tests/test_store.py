@@ -327,16 +327,17 @@ store = FrameStore.open(sys.argv[2], manifest)
 events = []
 sys.addaudithook(lambda event, args: events.append(event) if event in ("open", "mmap.__new__") else None)
 store.prefetch([(row, 0) for row in range(len(manifest))])
+prefetched = len(events)
 for row in range(len(manifest)):
     for frame in range(int(manifest.column("num_frames")[row])):
         store.frame_bytes(row, frame)
-print(events.count("open"), events.count("mmap.__new__"))
+print(prefetched, events.count("open"), events.count("mmap.__new__"))
 """
 
 
-def test_reads_open_no_file_and_map_none(tmp_path: Path, manifest: Manifest) -> None:
-    """Python's audit events of a prefetch and every frame read after `FrameStore.open`: no file opened, none
-    mapped (a frame is a pread of the descriptors the open made)."""
+def test_reads_open_no_file_and_map_each_shard_once(tmp_path: Path, manifest: Manifest) -> None:
+    """Python's audit events of a prefetch, then every frame read, after `FrameStore.open`: the prefetch opens and
+    maps nothing, the reads open no file and map each shard once."""
     import subprocess
     import sys
 
@@ -344,7 +345,7 @@ def test_reads_open_no_file_and_map_none(tmp_path: Path, manifest: Manifest) -> 
     done = subprocess.run([sys.executable, "-c", READS, str(manifest.root), str(tmp_path / "store")],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert report.shards == 2 and done.stdout.split() == ["0", "0"]
+    assert done.stdout.split() == ["0", "0", str(report.shards)]
 
 
 @given(st.binary(max_size=70_000), st.integers(0, 4095))

@@ -173,14 +173,14 @@ def test_a_flipped_padding_byte_harms_no_frame(tmp_path: Path, manifest: Manifes
 
 @pytest.mark.parametrize("when", ["before-open", "while-open"])
 def test_a_truncated_shard_is_an_error_not_a_crash(tmp_path: Path, manifest: Manifest, when: str) -> None:
-    """Cut short before the store is opened, or after it read from the shard: a read past the new end comes back
-    short and is reported (with a memory map it would have been a SIGBUS), never bytes of a frame cut short."""
+    """Cut short before the store is opened, or after it mapped the shard (a read of a mapped page past the end of
+    the file would be a SIGBUS: the size is checked first)."""
     out = tmp_path / "store"
     pack_store(manifest.root, out)
     store = FrameStore.open(out, manifest)
     shard, offset, length = _where(store, 1, 3)
     if when == "while-open":
-        store.frame_bytes(1, 4)  # reads from the shard
+        store.frame_bytes(1, 4)  # maps the shard
     os.truncate(shard, offset + length - 1)
     opened = FrameStore.open(out, manifest) if when == "before-open" else store
     with pytest.raises(StoreError, match=r"frame 3 of lasot/fish-2: the shard is truncated") as caught:
@@ -196,8 +196,8 @@ def test_a_truncated_shard_is_an_error_not_a_crash(tmp_path: Path, manifest: Man
 
 def test_prefetch_reads_ahead_and_leaves_every_check_to_frame_bytes(tmp_path: Path, manifest: Manifest) -> None:
     """Prefetched frames, in any order and repeated, read back byte for byte; a frame the store lacks is an
-    IndexError; a truncated shard's frames are prefetched without a crash and refused by `frame_bytes`; a closed
-    store refuses a prefetch."""
+    IndexError; a truncated shard's frames are prefetched without a crash (nothing is mapped) and refused by
+    `frame_bytes`; a closed store refuses a prefetch."""
     out, store = _packed(tmp_path, manifest)
     frames = frames_of(manifest)[::-1] * 2
     store.prefetch(frames)

@@ -2,17 +2,17 @@
 
 A store is opened once (`FrameStore.open`): store.json and index.parquet are read and checked, and every shard file
 is opened then, so the store is pinned to the pack it opened (a later pack of the same folder, swapped in by rename,
-never mixes with it). A frame is one `os.pread` of its extent from those descriptors (no file position is shared,
-so a DataLoader worker started by fork reads through the descriptors it inherits as they are); one started by spawn
-or forkserver unpickles the store, which opens the folder again and refuses it if it holds another pack by then. No
-read opens or maps a file: on the disk and CPUs of benchmarks/store.py a pread into memory of its own costs less
-than the page faults of reading a memory map (a frame's copy is cheaper than mapping its pages), cold or warm.
+never mixes with it). Each process memory-maps the shards from those descriptors on its first read; a DataLoader
+worker started by fork inherits the descriptors and maps them itself (the process id tells it is another process),
+one started by spawn or forkserver unpickles the store, which opens the folder again and refuses it if it holds
+another pack by then. No read opens a file.
 
-Every read checks the frame's bytes against the CRC-32 of the index, and a read that comes back short (the shard
-was cut short) is reported as such, so a bit flip or a truncated shard is a `StoreError` naming the shard file and
-the frame, never wrong bytes.
+Every read checks the frame's bytes against the CRC-32 of the index and its extent against the shard's size on
+disk, so a bit flip or a truncated shard is a `StoreError` naming the shard file and the frame, never wrong bytes,
+and never a SIGBUS (touching a mapped page past the end of a file cut short kills the process).
 """
 
+import mmap
 import os
 import weakref
 from collections.abc import Iterable
@@ -32,6 +32,8 @@ from uoht_data.names import printable
 from uoht_data.store import format as layout
 from uoht_data.store._crc import crc32
 from uoht_data.store.install import read_info
+
+_PAGE = mmap.PAGESIZE
 
 
 class _Shards:
@@ -67,6 +69,8 @@ class FrameStore:
         self._height = to_numpy(index.column("height")).astype(np.int32)
         self._scale = to_numpy(index.column("scale")).astype(np.float64)
         self._names = [layout.shard_name(n) for n in range(len(info["shards"]))]
+        self._pid = -1  # the process whose maps `_maps` holds (none yet)
+        self._maps: list[mmap.mmap | None] = []
 
     @classmethod
     def open(cls, store: str | Path, manifest: Manifest) -> "FrameStore":
@@ -115,6 +119,7 @@ class FrameStore:
 
     def close(self) -> None:
         """Close the shard files now (else when the store is collected); later reads then fail."""
+        self._maps = []
         self._closer()
 
     def __len__(self) -> int:
@@ -128,18 +133,20 @@ class FrameStore:
         return int(self._starts[row]) + frame
 
     def frame_bytes(self, row: int, frame: int) -> np.ndarray:
-        """The encoded bytes of a sequence's 0-based `frame` (a complete JPEG or PNG file) as a read-only uint8 array
-        of its own (one pread of the shard); `StoreError` naming the shard and the frame when they fail their
-        check."""
+        """The encoded bytes of a sequence's 0-based `frame` (a complete JPEG or PNG file) as a read-only uint8 view
+        of the shard's memory map; `StoreError` naming the shard and the frame when they fail their check."""
         at = self._position(row, frame)
         shard, offset, length = int(self._shard[at]), int(self._offset[at]), int(self._length[at])
-        fd = self._fd(shard)
-        data = os.pread(fd, length, offset)
-        if len(data) < length:
+        mapped = self._map(shard, at)
+        size = os.fstat(self._shards.fds[shard]).st_size  # the size now: a file cut short since it was mapped
+        if offset + length > min(size, len(mapped)):
             raise self._damaged(at, f"the shard is truncated: the frame's bytes {offset}..{offset + length} lie past "
-                                    f"its end ({os.fstat(fd).st_size} bytes, "
-                                    f"{self.info['shards'][self._names[shard]]['size']} when packed)")
-        view = np.frombuffer(data, dtype=np.uint8)
+                                    f"its end ({size} bytes, {self.info['shards'][self._names[shard]]['size']} "
+                                    "when packed)")
+        if length:
+            start = offset - offset % _PAGE  # one read-ahead of exactly the frame's pages (MADV_RANDOM below)
+            mapped.madvise(mmap.MADV_WILLNEED, start, offset + length - start)
+        view = np.frombuffer(mapped, dtype=np.uint8, count=length, offset=offset)
         crc = crc32(view)
         if crc != self._crc[at]:
             raise self._damaged(at, f"the frame's bytes fail their checksum (CRC-32 {crc:08x}, the index records "
@@ -150,17 +157,18 @@ class FrameStore:
         """Have the kernel start reading these (row, frame)s' bytes now, all at once, without waiting
         (`posix_fadvise(POSIX_FADV_WILLNEED)` on the shard files, in shard and offset order): a loader that knows
         its next frames overlaps their disk reads instead of waiting for each in turn, and `frame_bytes` then finds
-        them in the page cache. Give it as many frames ahead as the loader knows (the sampler's next batches): on
-        the virtual disk of benchmarks/store.py 128 frames of 1280 x 720 read faster than 32 and about as fast as
-        the disk allows. Nothing is checked or mapped here (a bad row or frame is an `IndexError` as in
-        `frame_bytes`); `frame_bytes` checks each frame when it is read."""
+        them in the page cache. On benchmarks/store.py's disk, 32 frames of 1280 x 720 at once already read 2-2.5x
+        faster than one at a time; 64 or 128 read alike. Nothing is checked or mapped here (a row or frame the store
+        lacks is an `IndexError`, as in `frame_bytes`); `frame_bytes` checks each frame when it is read."""
+        if not self._shards.fds:
+            raise StoreError("the store is closed; open it again", self.root)
         extents = []
         for row, frame in frames:
             at = self._position(row, frame)
             extents.append((int(self._shard[at]), int(self._offset[at]), int(self._length[at])))
         for shard, offset, length in sorted(extents):
             if length:
-                os.posix_fadvise(self._fd(shard), offset, length, os.POSIX_FADV_WILLNEED)
+                os.posix_fadvise(self._shards.fds[shard], offset, length, os.POSIX_FADV_WILLNEED)
 
     def frame_size(self, row: int, frame: int) -> tuple[int, int]:
         """(width, height) of the frame as stored (after `--max-side`)."""
@@ -172,11 +180,24 @@ class FrameStore:
         manifest's boxes times this are the boxes on the stored frames."""
         return float(self._scale[self._position(row, frame)])
 
-    def _fd(self, shard: int) -> int:
-        """The open descriptor of `shard`; `StoreError` once the store is closed."""
-        if not self._shards.fds:
-            raise StoreError("the store is closed; open it again", self.root)
-        return self._shards.fds[shard]
+    def _map(self, shard: int, at: int) -> mmap.mmap:
+        """This process's map of `shard`, made on its first read here (a forked worker maps anew: see the module);
+        `at` is the frame being read (named if the shard cannot be mapped)."""
+        if self._pid != os.getpid():
+            if not self._shards.fds:
+                raise StoreError("the store is closed; open it again", self.root)
+            self._maps = [None] * len(self._shards.fds)
+            self._pid = os.getpid()
+        mapped = self._maps[shard]
+        if mapped is None:
+            fd = self._shards.fds[shard]
+            size = os.fstat(fd).st_size
+            if not size:
+                raise self._damaged(at, "the shard file is empty (truncated)")
+            mapped = mmap.mmap(fd, size, access=mmap.ACCESS_READ)
+            mapped.madvise(mmap.MADV_RANDOM)  # no read-around: a frame is read ahead exactly (`frame_bytes`)
+            self._maps[shard] = mapped
+        return mapped
 
     def _damaged(self, at: int, what: str) -> StoreError:
         """The error for frame `at` of the index: the shard file, the frame (source, sequence, 0-based frame)."""
@@ -214,9 +235,6 @@ def _load(root: Path) -> FrameStore:
                 shards.fds.append(open_regular(name, dir_fd=folder))
             except OSError as exc:
                 raise StoreError(f"cannot open the shard: {exc.strerror}", root / name) from None
-            # frames are read at random: a read fetches its own extent, no read-ahead past it (this disk's 8 MB
-            # window would read a 150 KB frame's neighbours too)
-            os.posix_fadvise(shards.fds[-1], 0, 0, os.POSIX_FADV_RANDOM)
         _check_extents(index, info, root)
     except BaseException:
         shards.close()
