@@ -18,6 +18,12 @@ In one run:
 3. random frame reads, the encoded bytes only (no decode): `FrameStore.frame_bytes` (CRC-32 checked) against
    opening, reading and closing each frame's file (what `uoht_data.images` does today), on a cold page cache
    (every frame file and shard evicted first) and on a warm one (the same frames again). Goal: >= 5x faster cold.
+   `FrameStore.prefetch` gets a row per depth of `--prefetch` (frames asked for at once; default 32). The row "the
+   disk alone" reads exactly the shard's byte ranges of those frames, in the same order, with O_DIRECT (no page
+   cache) from 16 threads and checks nothing: the most this disk gives for the pattern, so the "ceiling" line says
+   what ratio to the files the hardware allows at all and how far the store's fastest read is from it. Every row
+   gives this process's CPU time per frame too (user and system): on a few shared cores a cold read through the page
+   cache costs mostly the kernel's CPU, and cold passes move with other processes' disk use and load.
    posix_fadvise evicts file data only: the kernel's dentry and inode caches stay warm (evicting a file opens it),
    so the files' "cold" reads pay no metadata I/O. `--drop-caches` adds a truly cold pass for each reader: after
    the fadvise, `sync` and `echo 2 > /proc/sys/vm/drop_caches` (the kernel frees its unused dentries and inodes;
@@ -400,9 +406,9 @@ def main() -> None:
         if (disk, cold) in best:
             ceiling = files_time / best[disk, cold]
             fastest = min(best[name, cold] for name in stored)
-            print(f"  ceiling ({cold}): the disk alone reads these bytes {ceiling:.2f}x faster than the files "
-                  f"(5x {'possible' if ceiling >= 5 else 'IMPOSSIBLE on this disk'}); the fastest store read takes "
-                  f"{fastest / best[disk, cold]:.2f}x the disk's time")
+            print(f"  ceiling ({cold}): the disk alone reads these bytes {ceiling:.2f}x faster than the files (5x "
+                  f"{'within' if ceiling >= 5 else 'beyond'} what the hardware gave in this run); the fastest store "
+                  f"read takes {fastest / best[disk, cold]:.2f}x the disk alone's time")
     print("  load averages at the end (1, 5, 15 min): " + ", ".join(f"{load:.1f}" for load in os.getloadavg()))
     if not args.keep:
         shutil.rmtree(store_root)
