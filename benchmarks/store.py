@@ -18,12 +18,13 @@ In one run:
 3. random frame reads, the encoded bytes only (no decode): `FrameStore.frame_bytes` (CRC-32 checked) against
    opening, reading and closing each frame's file (what `uoht_data.images` does today), on a cold page cache
    (every frame file and shard evicted first) and on a warm one (the same frames again). Goal: >= 5x faster cold.
-   `FrameStore.prefetch` gets a row per depth of `--prefetch` (frames asked for at once; default 32). The row "the
-   disk alone" reads exactly the shard's byte ranges of those frames, in the same order, with O_DIRECT (no page
-   cache) from 16 threads and checks nothing: the most this disk gives for the pattern, so the "ceiling" line says
-   what ratio to the files the hardware allows at all and how far the store's fastest read is from it. Every row
-   gives this process's CPU time per frame too (user and system): on a few shared cores a cold read through the page
-   cache costs mostly the kernel's CPU, and cold passes move with other processes' disk use and load.
+   `FrameStore.prefetch` gets a row per depth of `--prefetch` (frames asked for at once; default 32). The two rows
+   "the disk alone" read exactly the shard's byte ranges of those frames, in the same order, and check nothing: one
+   through the page cache (posix_fadvise WILLNEED batches, then a pread each), one past it (O_DIRECT from 16
+   threads); the faster is the most this disk gives for the pattern, so the "ceiling" line says what ratio to the
+   files the hardware allows at all and how far the store's fastest read is from it. Every row gives this process's
+   CPU time per frame too (user and system): on a few shared cores a cold read through the page cache costs mostly
+   the kernel's CPU, and cold passes move with other processes' disk use and load: compare rows of one run.
    posix_fadvise evicts file data only: the kernel's dentry and inode caches stay warm (evicting a file opens it),
    so the files' "cold" reads pay no metadata I/O. `--drop-caches` adds a truly cold pass for each reader: after
    the fadvise, `sync` and `echo 2 > /proc/sys/vm/drop_caches` (the kernel frees its unused dentries and inodes;
@@ -58,6 +59,7 @@ POOL = 48  # distinct frames the files are copies of
 SIZE = (1280, 720)  # LaSOT's usual frame size (width, height)
 DROP_CACHES = Path("/proc/sys/vm/drop_caches")
 PREFETCH = 32  # frames asked for at once: a batch of 16 pairs
+DISK_BATCH = 128  # the page-cache disk-alone reads asked for at once
 DISK_THREADS = 16  # the disk-alone reads in flight (1, 4, 8, 16, 32, 64 measured: 16 and 32 read fastest)
 
 
@@ -213,12 +215,12 @@ def extents(root: Path, frames: list[tuple[int, int]], counts: np.ndarray) -> li
 
 
 def read_disk(ranges: list[tuple[Path, int, int]]) -> int:
-    """The disk alone: the frames' byte ranges (each rounded up to whole 4 KB pages, as a page-cache read also
-    reads them; the offsets are aligned already) read with O_DIRECT, past the page cache, nothing checked, by
-    `DISK_THREADS` threads, the k-th taking every `DISK_THREADS`-th range in order into one buffer of its own. The
-    fastest of the stdlib's ways to read them measured on this disk: a pread loop (queue depth 1), preads from 8 or
-    32 threads, posix_fadvise(WILLNEED) or madvise batches of 32 or 128 then reads all read them slower, and pay the
-    page cache's CPU."""
+    """The disk alone, past the page cache: the frames' byte ranges (each rounded up to whole 4 KB pages, as a
+    page-cache read also reads them; the offsets are aligned already) read with O_DIRECT, nothing checked, by
+    `DISK_THREADS` threads, the k-th taking every `DISK_THREADS`-th range in order into one buffer of its own. At
+    150 KB frames the fastest of the stdlib's ways measured here: a pread loop (queue depth 1), preads from 8 or 32
+    threads, posix_fadvise or madvise WILLNEED batches of 32 or 128 then reads all read them slower, paying the page
+    cache's CPU; at small frames its own threads' CPU bounds it (`read_disk_batched` then reads as fast)."""
     fds = {path: os.open(path, os.O_RDONLY | os.O_DIRECT | os.O_CLOEXEC) for path in {path for path, _, _ in ranges}}
     page = mmap.PAGESIZE
 
@@ -238,6 +240,28 @@ def read_disk(ranges: list[tuple[Path, int, int]]) -> int:
     finally:
         for fd in fds.values():
             os.close(fd)
+
+
+def read_disk_batched(ranges: list[tuple[Path, int, int]]) -> int:
+    """The disk alone through the page cache: the same byte ranges asked for `DISK_BATCH` at a time
+    (posix_fadvise WILLNEED, no read-ahead past them: FADV_RANDOM), then each read into one reused buffer, nothing
+    checked. One thread: the least CPU a read through the page cache costs."""
+    fds = {path: os.open(path, os.O_RDONLY | os.O_CLOEXEC) for path in {path for path, _, _ in ranges}}
+    buffer = bytearray(max(length for _, _, length in ranges))
+    total = 0
+    try:
+        for fd in fds.values():
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_RANDOM)
+        for start in range(0, len(ranges), DISK_BATCH):
+            batch = ranges[start:start + DISK_BATCH]
+            for path, offset, length in batch:
+                os.posix_fadvise(fds[path], offset, length, os.POSIX_FADV_WILLNEED)
+            for path, offset, length in batch:
+                total += os.preadv(fds[path], [memoryview(buffer)[:length]], offset)
+    finally:
+        for fd in fds.values():
+            os.close(fd)
+    return total
 
 
 def direct_reads(folder: Path) -> str | None:
@@ -367,13 +391,15 @@ def main() -> None:
             shards, opened, partial(lambda depth, store: read_store_prefetched(store, picks, depth), depth))
     readers["pyarrow index + pread, no check"] = (shards, lambda: None,
                                                   lambda _: read_with_pyarrow(store_root, picks, counts))
-    disk = "the disk alone (O_DIRECT, same bytes)"  # no page cache: its cold figure is the hardware's, never warm
+    ranges = extents(store_root, picks, counts)
+    disks = [f"the disk alone (fadvise {DISK_BATCH}, pread)"]  # the hardware's figures: cold only
+    readers[disks[0]] = (shards, lambda: None, lambda _: read_disk_batched(ranges))
     refused = direct_reads(store_root)
     if refused:
-        print(f"  ({disk}: not measured, O_DIRECT is refused here: {refused})")
+        print(f"  (the disk alone by O_DIRECT: not measured, refused here: {refused})")
     else:
-        ranges = extents(store_root, picks, counts)
-        readers[disk] = (shards, lambda: None, lambda _: read_disk(ranges))
+        disks.append(f"the disk alone (O_DIRECT, {DISK_THREADS} threads)")
+        readers[disks[1]] = (shards, lambda: None, lambda _: read_disk(ranges))
     best: dict[tuple[str, str], float] = {}
     cpus: dict[tuple[str, str], float] = {}  # the CPU time of the fastest run
     for _ in range(2):
@@ -383,7 +409,7 @@ def main() -> None:
                 evict(evicted)
                 if cold == "dropped":
                     drop_caches(args.drop_caches)
-                for cache in (cold, "warm") if name != disk else (cold,):
+                for cache in (cold, "warm") if name not in disks else (cold,):
                     seconds, cpu = timed(partial(read, state))
                     if seconds < best.get((name, cache), np.inf):
                         best[name, cache], cpus[name, cache] = seconds, cpu
@@ -403,12 +429,12 @@ def main() -> None:
             speedup = files_time / best[name, cold]
             print(f"  goal ({cold}), {name}: >= 5x faster than the files: {'met' if speedup >= 5 else 'NOT met'} "
                   f"({speedup:.2f}x, best of 2)")
-        if (disk, cold) in best:
-            ceiling = files_time / best[disk, cold]
-            fastest = min(best[name, cold] for name in stored)
-            print(f"  ceiling ({cold}): the disk alone reads these bytes {ceiling:.2f}x faster than the files (5x "
-                  f"{'within' if ceiling >= 5 else 'beyond'} what the hardware gave in this run); the fastest store "
-                  f"read takes {fastest / best[disk, cold]:.2f}x the disk alone's time")
+        disk = min(best[name, cold] for name in disks)
+        ceiling = files_time / disk
+        fastest = min(best[name, cold] for name in stored)
+        print(f"  ceiling ({cold}): the disk alone, its faster way, reads these bytes {ceiling:.2f}x faster than the "
+              f"files (5x {'within' if ceiling >= 5 else 'beyond'} what the hardware gave in this run); the fastest "
+              f"store read takes {fastest / disk:.2f}x its time")
     print("  load averages at the end (1, 5, 15 min): " + ", ".join(f"{load:.1f}" for load in os.getloadavg()))
     if not args.keep:
         shutil.rmtree(store_root)
