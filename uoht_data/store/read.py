@@ -157,9 +157,10 @@ class FrameStore:
         """Have the kernel start reading these (row, frame)s' bytes now, all at once, without waiting
         (`posix_fadvise(POSIX_FADV_WILLNEED)` on the shard files, in shard and offset order): a loader that knows
         its next frames overlaps their disk reads instead of waiting for each in turn, and `frame_bytes` then finds
-        them in the page cache. On benchmarks/store.py's disk, 32 frames of 1280 x 720 at once already read 2-2.5x
-        faster than one at a time; 64 or 128 read alike. Nothing is checked or mapped here (a row or frame the store
-        lacks is an `IndexError`, as in `frame_bytes`); `frame_bytes` checks each frame when it is read."""
+        them in the page cache. On benchmarks/store.py's disk, 32 frames of 1280 x 720 at once already read about
+        2x (1.8-2.6x) faster than one at a time; 64 or 128 read alike. Nothing is checked or mapped here (a row or
+        frame the store lacks is an `IndexError`, as in `frame_bytes`); `frame_bytes` checks each frame when it is
+        read."""
         if not self._shards.fds:
             raise StoreError("the store is closed; open it again", self.root)
         extents = []
