@@ -240,8 +240,8 @@ def test_huge_app_segments_before_the_frame():
 
 @needs_turbojpeg
 def test_threads_and_forked_workers_decode_alike():
-    """Each decode makes its own TurboJPEG handle: 8 threads at once, and a process forked after the library was
-    loaded (a DataLoader worker), give the serial decode's pixels."""
+    """Each thread decodes on a TurboJPEG handle of its own: 8 threads at once, and a process forked after the
+    library was loaded (a DataLoader worker), give the serial decode's pixels."""
     from concurrent.futures import ThreadPoolExecutor
 
     rng = np.random.default_rng(1)

@@ -168,6 +168,103 @@ def test_the_header_is_checked_before_decoding() -> None:
         decode_region(np.frombuffer(bytes(data), np.uint8), "a.jpg", (0, 0, 5, 5), 3)
 
 
+@pytest.mark.parametrize("kind", ["420", "gray", "progressive 444"])
+def test_rgb_is_the_same_pixels_with_the_channels_reversed(kind: str, decoder: str) -> None:
+    """`pixel_format="rgb"` gives the BGR decode's pixels in RGB order, bit for bit, at every scale, for regions
+    inside, across the border and outside; the origin and frame size do not change."""
+    rng = np.random.default_rng(3)
+    size = (333, 241)
+    data = np.frombuffer(_jpeg(kind, size), np.uint8)
+    for reduce in (1, 2, 4, 8):
+        whole = cv2.imdecode(data, REDUCED_FLAGS[reduce])
+        for region in _regions(size, rng):
+            bgr = decode_region(data, "frame.jpg", region, reduce)
+            rgb = decode_region(data, "frame.jpg", region, reduce, pixel_format="rgb")
+            assert (rgb.origin, rgb.frame_size) == (bgr.origin, bgr.frame_size)
+            assert rgb.image.shape == bgr.image.shape
+            x, y = rgb.origin
+            np.testing.assert_array_equal(rgb.image, whole[y : y + rgb.image.shape[0], x : x + rgb.image.shape[1],
+                                                           ::-1], err_msg=f"{region} 1/{reduce}")
+    with pytest.raises(ValueError, match="pixel_format must be one of"):
+        decode_region(data, "frame.jpg", (0, 0, 5, 5), 1, pixel_format="RGBA")
+
+
+def test_a_cmyk_jpeg_in_rgb_falls_back_to_opencv_with_its_pixels() -> None:
+    data = np.frombuffer(_jpeg("cmyk", (99, 61)), np.uint8)
+    got = decode_region(data, "cmyk.jpg", (10, 5, 60, 40), 1, pixel_format="rgb")
+    np.testing.assert_array_equal(got.image, cv2.imdecode(data, cv2.IMREAD_COLOR)[5:40, 10:60, ::-1])
+
+
+def _handle() -> int | None:
+    """The pointer of this thread's TurboJPEG handle after one decode on it."""
+    library = turbojpeg()
+    data = np.frombuffer(_jpeg("420", (64, 48)), np.uint8)
+    assert library.decode(data, 1, (0, 0, 8, 8)) is not None
+    return library.handles.current.pointer
+
+
+def test_each_thread_decodes_on_a_handle_of_its_own_made_once() -> None:
+    """A thread's decodes share one handle (no tj3Init per decode); two threads never share one."""
+    import threading  # noqa: PLC0415
+
+    if turbojpeg() is None:
+        pytest.skip("no TurboJPEG 3 library in this environment")
+    first = _handle()
+    assert _handle() == first
+    others: list[int | None] = []
+    thread = threading.Thread(target=lambda: others.extend([_handle(), _handle()]))
+    thread.start()
+    thread.join()
+    assert others[0] == others[1] and others[0] not in (None, first)
+    assert _handle() == first
+
+
+def _child_handles(connection) -> None:
+    """In a forked child: the handle inherited from the parent, then the one the child's decode ran on."""
+    library = turbojpeg()
+    inherited = library.handles.current
+    connection.send((inherited.pid, inherited.pointer, _handle(), library.handles.current.pid))
+
+
+def test_a_forked_worker_never_decodes_on_its_parents_handle() -> None:
+    """A DataLoader worker forked after the parent decoded makes its own handle: the parent's copy is not used
+    (nor destroyed) there, and the parent's own handle still decodes afterwards."""
+    import multiprocessing  # noqa: PLC0415
+    import os  # noqa: PLC0415
+
+    if turbojpeg() is None:
+        pytest.skip("no TurboJPEG 3 library in this environment")
+    parent = _handle()
+    context = multiprocessing.get_context("fork")
+    receiver, sender = context.Pipe(duplex=False)
+    child = context.Process(target=_child_handles, args=(sender,))
+    child.start()
+    inherited_pid, inherited_pointer, used, child_pid = receiver.recv()
+    child.join(timeout=60)
+    assert child.exitcode == 0
+    assert (inherited_pid, inherited_pointer) == (os.getpid(), parent)
+    # The child's handle is a new one: the parent's copy stays allocated there, so it cannot have its address.
+    assert child_pid == child.pid != os.getpid() and used is not None and used != parent
+    assert _handle() == parent
+
+
+def test_a_failed_decode_leaves_no_broken_handle_behind() -> None:
+    """After files TurboJPEG refuses (a header cut short, a flipped scan, CMYK), the next file is still decoded by
+    TurboJPEG (not by the fallback), with OpenCV's pixels."""
+    library = turbojpeg()
+    if library is None:
+        pytest.skip("no TurboJPEG 3 library in this environment")
+    good = np.frombuffer(_jpeg("420", (333, 241)), np.uint8)
+    flipped = good.copy()
+    scan = flipped.tobytes().rfind(b"\xff\xda")
+    flipped[scan + 40 : scan + 60] ^= 0x5A
+    for bad in (good[:100], flipped, np.frombuffer(_jpeg("cmyk", (99, 61)), np.uint8), good[:2]):
+        library.decode(bad, 1, (0, 0, 8, 8))
+        pixels = library.decode(good, 2, (40, 30, 120, 90))
+        assert pixels is not None
+        np.testing.assert_array_equal(pixels, cv2.imdecode(good, cv2.IMREAD_REDUCED_COLOR_2)[30:90, 40:120])
+
+
 # ---- crops from a region --------------------------------------------------------------------------------------
 
 

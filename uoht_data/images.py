@@ -197,6 +197,13 @@ def checked_size(data: np.ndarray, name: Path | str, expected: tuple[int, int] |
     size = header_size(io.BytesIO(data))
     if size is None:
         raise ImageError("not an image OpenCV can decode (no PNG or JPEG header, nor one Pillow reads)", name)
+    return check_size(size, name, expected)
+
+
+def check_size(size: tuple[int, int], name: Path | str, expected: tuple[int, int] | None = None) -> tuple[int, int]:
+    """`size` (width, height), read from the header of image `name` (by `checked_size`, or by a decoder's own header
+    parse: `jpeg_region`), checked as `checked_size` checks it: ImageError naming `name` when it has no pixels or
+    more than `MAX_IMAGE_PIXELS`, or is not the `expected` size."""
     problem = size_problem(size, name)
     if problem is not None:
         raise problem
@@ -293,6 +300,6 @@ def list_frames(folder: Path, ext: str | tuple[str, ...]) -> list[Path]:
     return [folder / numbered[n] for n in sorted(numbered)]
 
 
-__all__ = ["IGNORE_ORIENTATION", "MAX_IMAGE_PIXELS", "REDUCED_FLAGS", "checked_size", "decode_image",
+__all__ = ["IGNORE_ORIENTATION", "MAX_IMAGE_PIXELS", "REDUCED_FLAGS", "check_size", "checked_size", "decode_image",
            "decode_image_bytes", "header_size", "image_size", "list_frames", "read_image", "read_image_bytes",
            "size_problem", "unusable"]

@@ -1,9 +1,10 @@
 """Decode only the part of a JPEG that a crop needs: libjpeg-turbo's partial decompression, or the whole image.
 
-`decode_region(data, name, region, reduce, expected)` gives the BGR pixels of `region` (full-resolution pixels,
-clipped to the image) decoded at 1/`reduce`, and where they sit in the image decoded whole at that scale. The
-pixels are the same as `cv2.imdecode` of the whole file, sliced (tests/test_region_decode.py checks it on 4:2:0,
-4:2:2, 4:4:4, grayscale and progressive JPEGs of sizes that are not multiples of 16). Two decoders give them:
+`decode_region(data, name, region, reduce, expected, pixel_format)` gives the BGR (or RGB) pixels of `region`
+(full-resolution pixels, clipped to the image) decoded at 1/`reduce`, and where they sit in the image decoded whole
+at that scale. The pixels are the same as `cv2.imdecode` of the whole file, sliced (tests/test_region_decode.py
+checks it on 4:2:0, 4:2:2, 4:4:4, grayscale and progressive JPEGs of sizes that are not multiples of 16). Two
+decoders give them:
 
 - TurboJPEG 3's cropping region (`tj3SetCroppingRegion`: libjpeg-turbo's `jpeg_crop_scanline` and
   `jpeg_skip_scanlines`), through ctypes on the `libturbojpeg` that the `turbojpeg` wheel bundles, or on a system
@@ -18,17 +19,21 @@ pixels are the same as `cv2.imdecode` of the whole file, sliced (tests/test_regi
   naming the file, even when the rows the crop needs are whole.
 
 Both ignore EXIF orientation (docs/datasets.md, "Image files"). The file's header is checked as `images.decode_image`
-checks it (size, `MAX_IMAGE_PIXELS`, the manifest's size) before a byte is decoded. docs/training.md, "Region
-decode", gives the measurements behind the choice.
+checks it (size, `MAX_IMAGE_PIXELS`, the manifest's size) before a byte is decoded: the size TurboJPEG's header
+parse read, else the one `images.checked_size` reads (the two agree on every file TurboJPEG's parse accepts).
+docs/training.md, "Region decode", gives the measurements behind the choice.
 """
 
 import ctypes
 import ctypes.util
 import importlib.metadata
 import math
+import os
 import re
 import struct
-from dataclasses import dataclass
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
 from typing import NamedTuple
@@ -36,13 +41,13 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from uoht_data.images import IGNORE_ORIENTATION, REDUCED_FLAGS, checked_size, decode_image_bytes
+from uoht_data.images import IGNORE_ORIENTATION, REDUCED_FLAGS, check_size, checked_size, decode_image_bytes
 
-# TurboJPEG 3 (turbojpeg.h): tj3Init's TJINIT_DECOMPRESS, the TJPARAMs read and set, TJPF_BGR, TJSAMP_UNKNOWN.
+# TurboJPEG 3 (turbojpeg.h): tj3Init's TJINIT_DECOMPRESS, the TJPARAMs read and set, the pixel formats (TJPF_*).
 _TJINIT_DECOMPRESS = 1
 _TJPARAM_STOPONWARNING, _TJPARAM_SUBSAMP, _TJPARAM_JPEGWIDTH, _TJPARAM_JPEGHEIGHT = 0, 4, 5, 6
 _TJPARAM_PRECISION, _TJPARAM_PROGRESSIVE, _TJPARAM_LOSSLESS = 7, 12, 15
-_TJPF_BGR = 1
+_TJPF = {"rgb": 0, "bgr": 1}
 # iMCU width and height in pixels per TJSAMP (444, 422, 420, GRAY, 440, 411, 441): the grid a cropping region's
 # left edge must sit on, and the reach of the chroma upsampling across a region's edge.
 _IMCU = {0: (8, 8), 1: (16, 8), 2: (16, 16), 3: (8, 8), 4: (8, 16), 5: (32, 8), 6: (8, 32)}
@@ -61,20 +66,58 @@ class _Region(ctypes.Structure):
 
 
 class DecodedRegion(NamedTuple):
-    """BGR uint8 pixels of a region of an image decoded at 1/reduce, their top-left `origin` (x, y) in the image
-    decoded whole at that scale, and that whole image's `frame_size` (width, height): ceil(stored / reduce)."""
+    """BGR (or RGB, as asked) uint8 pixels of a region of an image decoded at 1/reduce, their top-left `origin`
+    (x, y) in the image decoded whole at that scale, and that whole image's `frame_size` (width, height):
+    ceil(stored / reduce)."""
 
     image: np.ndarray
     origin: tuple[int, int]
     frame_size: tuple[int, int]
 
 
+class _Header(NamedTuple):
+    """What `_TurboJpeg.header` read of a JPEG that TurboJPEG decodes as OpenCV does: its stored (width, height),
+    and its iMCU (width, height) in pixels at full scale."""
+
+    size: tuple[int, int]
+    imcu: tuple[int, int]
+
+
+class _Handle:
+    """One TurboJPEG decompression handle (tj3Init), made and used by one thread of one process only: TurboJPEG
+    handles are not thread-safe, and one copied into a forked child (a DataLoader worker) would share its parent's
+    state. Destroyed with the object, in the process that made it."""
+
+    def __init__(self, lib: ctypes.CDLL) -> None:
+        self.lib, self.pid = lib, os.getpid()
+        self.pointer = lib.tj3Init(_TJINIT_DECOMPRESS)
+        if self.pointer and lib.tj3Set(self.pointer, _TJPARAM_STOPONWARNING, 1):
+            self.close()
+
+    def close(self, getpid: Callable[[], int] = os.getpid) -> None:
+        """Destroy the handle if this process made it (`getpid` is bound at definition: `__del__` may run at
+        interpreter exit, after the `os` module's globals are gone)."""
+        if self.pointer and self.pid == getpid():
+            self.lib.tj3Destroy(self.pointer)
+        self.pointer = None
+
+    def __del__(self) -> None:
+        self.close()
+
+
 @dataclass(frozen=True)
 class _TurboJpeg:
-    """The TurboJPEG 3 functions `decode_region` calls, from one loaded `libturbojpeg`."""
+    """The TurboJPEG 3 functions `decode_region` calls, from one loaded `libturbojpeg`, and this process's handles.
+
+    `handles` keeps one `_Handle` per thread (a `threading.local`, read only through `_handle`): a decode then costs
+    no tj3Init / tj3Destroy (2-5 us of a 0.8-1.3 ms decode, benchmarks/pairs.py --decoders), and a handle is never
+    shared by two threads, nor used in a process forked after it was made (its pid is checked on every use). It is
+    a cache of this one loaded library, invisible in the API: a handle left in an error state is dropped and the
+    next decode makes a new one, so no decode depends on the ones before it."""
 
     lib: ctypes.CDLL
     path: str
+    handles: threading.local = field(default_factory=threading.local, compare=False, repr=False)
 
     @classmethod
     def load(cls, path: str) -> "_TurboJpeg | None":
@@ -97,39 +140,58 @@ class _TurboJpeg:
         lib.tj3Decompress8.argtypes = [handle, buffer, size, buffer, ctypes.c_int, ctypes.c_int]
         return cls(lib, path)
 
-    def decode(self, data: np.ndarray, reduce: int, box: tuple[int, int, int, int]) -> np.ndarray | None:
-        """BGR pixels of `box` (x0, y0, x1, y1 at 1/reduce, inside the scaled image) of the JPEG `data`, the same
-        as a whole decode sliced; None when this library cannot give them cleanly (any error or warning)."""
-        lib = self.lib
-        tj = lib.tj3Init(_TJINIT_DECOMPRESS)
-        if not tj:
+    def _handle(self) -> int | None:
+        """This thread's handle (made on first use in this thread and process); None if tj3Init failed."""
+        current = getattr(self.handles, "current", None)
+        if current is None or current.pid != os.getpid() or not current.pointer:
+            current = self.handles.current = _Handle(self.lib)
+        return current.pointer
+
+    def _drop_handle(self) -> None:
+        """Forget this thread's handle after a failed call: the next decode starts from a fresh one."""
+        current = getattr(self.handles, "current", None)
+        if current is not None:
+            current.close()
+
+    def header(self, data: np.ndarray) -> _Header | None:
+        """The header of the JPEG `data` as TurboJPEG reads it; None when this library cannot decode the file as
+        OpenCV does (a header error or warning, CMYK, not 8-bit, lossless, a progressive file missing scans)."""
+        lib, tj = self.lib, self._handle()
+        if not tj or lib.tj3DecompressHeader(tj, data.ctypes.data, data.size):
+            self._drop_handle()
             return None
-        try:
-            if lib.tj3Set(tj, _TJPARAM_STOPONWARNING, 1) or lib.tj3DecompressHeader(tj, data.ctypes.data, data.size):
-                return None
-            imcu = _IMCU.get(lib.tj3Get(tj, _TJPARAM_SUBSAMP))
-            if imcu is None or lib.tj3Get(tj, _TJPARAM_PRECISION) != 8 or lib.tj3Get(tj, _TJPARAM_LOSSLESS):
-                return None  # lossless: TurboJPEG ignores the scaling factor and writes past a scaled buffer
-            if lib.tj3Get(tj, _TJPARAM_PROGRESSIVE) and not _scans_complete(data):
-                return None
-            width, height = (-(-lib.tj3Get(tj, p) // reduce) for p in (_TJPARAM_JPEGWIDTH, _TJPARAM_JPEGHEIGHT))
-            step_x, step_y = max(1, imcu[0] // reduce), max(1, imcu[1] // reduce)
-            x0, y0, x1, y1 = box
-            # One iMCU more on each side than the grid asks (left edge on it, as TurboJPEG requires).
-            left, top = max(0, (x0 // step_x - 1) * step_x), max(0, (y0 // step_y - 1) * step_y)
-            right, bottom = min(width, (x1 // step_x + 2) * step_x), min(height, (y1 // step_y + 2) * step_y)
-            if lib.tj3SetScalingFactor(tj, _Scaling(1, reduce)):
-                return None
-            whole = left == 0 and top == 0 and right == width and bottom == height
-            if lib.tj3SetCroppingRegion(tj, _Region(0, 0, 0, 0) if whole else
-                                        _Region(left, top, right - left, bottom - top)):
-                return None
-            out = np.empty((bottom - top, right - left, 3), dtype=np.uint8)
-            if lib.tj3Decompress8(tj, data.ctypes.data, data.size, out.ctypes.data, out.strides[0], _TJPF_BGR):
-                return None
-            return out[y0 - top : y1 - top, x0 - left : x1 - left]
-        finally:
-            lib.tj3Destroy(tj)
+        imcu = _IMCU.get(lib.tj3Get(tj, _TJPARAM_SUBSAMP))
+        if imcu is None or lib.tj3Get(tj, _TJPARAM_PRECISION) != 8 or lib.tj3Get(tj, _TJPARAM_LOSSLESS):
+            return None  # lossless: TurboJPEG ignores the scaling factor and writes past a scaled buffer
+        if lib.tj3Get(tj, _TJPARAM_PROGRESSIVE) and not _scans_complete(data):
+            return None
+        return _Header((lib.tj3Get(tj, _TJPARAM_JPEGWIDTH), lib.tj3Get(tj, _TJPARAM_JPEGHEIGHT)), imcu)
+
+    def decode(self, data: np.ndarray, reduce: int, box: tuple[int, int, int, int], pixel_format: str = "bgr",
+               header: _Header | None = None) -> np.ndarray | None:
+        """`pixel_format` ("bgr" or "rgb") pixels of `box` (x0, y0, x1, y1 at 1/reduce, inside the scaled image)
+        of the JPEG `data` (whose `header` this library read, or None to read it here), the same as a whole decode
+        sliced; None when this library cannot give them cleanly (any error or warning)."""
+        header = self.header(data) if header is None else header
+        if header is None:
+            return None
+        lib, tj = self.lib, self._handle()
+        width, height = (-(-side // reduce) for side in header.size)
+        step_x, step_y = max(1, header.imcu[0] // reduce), max(1, header.imcu[1] // reduce)
+        x0, y0, x1, y1 = box
+        # One iMCU more on each side than the grid asks (left edge on it, as TurboJPEG requires).
+        left, top = max(0, (x0 // step_x - 1) * step_x), max(0, (y0 // step_y - 1) * step_y)
+        right, bottom = min(width, (x1 // step_x + 2) * step_x), min(height, (y1 // step_y + 2) * step_y)
+        whole = left == 0 and top == 0 and right == width and bottom == height
+        out = np.empty((bottom - top, right - left, 3), dtype=np.uint8)
+        if (not tj or lib.tj3SetScalingFactor(tj, _Scaling(1, reduce))
+                or lib.tj3SetCroppingRegion(tj, _Region(0, 0, 0, 0) if whole else
+                                            _Region(left, top, right - left, bottom - top))
+                or lib.tj3Decompress8(tj, data.ctypes.data, data.size, out.ctypes.data, out.strides[0],
+                                      _TJPF[pixel_format])):
+            self._drop_handle()
+            return None
+        return out[y0 - top : y1 - top, x0 - left : x1 - left]
 
 
 def _scans_complete(data: np.ndarray) -> bool:
@@ -186,7 +248,7 @@ def turbojpeg() -> _TurboJpeg | None:
     """The TurboJPEG 3 library this process decodes regions with: the bundled one, else the system's
     (`libturbojpeg.so.0` of libjpeg-turbo 3 or later); None when there is neither (then every region is cut from a
     whole `cv2.imdecode`), or a library that does not decode as OpenCV does (`_agrees_with_opencv`). Loaded once per
-    process; each decode makes its own handle (3 us), so threads and forked workers share nothing."""
+    process; its decompression handles are one per thread and process (`_TurboJpeg.handles`)."""
     system = ctypes.util.find_library("turbojpeg")
     for path in [*_bundled_libraries(), *([system] if system else [])]:
         library = _TurboJpeg.load(path)
@@ -238,34 +300,43 @@ def _has_end(data: np.ndarray) -> bool:
 
 
 def decode_region(data: np.ndarray, name: Path | str, region: tuple[float, float, float, float], reduce: int = 1,
-                  expected: tuple[int, int] | None = None) -> DecodedRegion:
+                  expected: tuple[int, int] | None = None, pixel_format: str = "bgr") -> DecodedRegion:
     """The pixels of `region` (x0, y0, x1, y1 in full-resolution pixels, exclusive ends; clipped to the image) of
     the JPEG whose bytes are `data` (uint8, file `name` for errors), decoded at 1/`reduce` (1, 2, 4, 8): the same
     as `cv2.imdecode(data, IMREAD_REDUCED_*)[y0:y1, x0:x1]` at that scale, from fewer decoded pixels.
 
-    A region that misses the image gives a 0-pixel-wide or -high array. ImageError naming `name` as
-    `images.decode_image` raises it (empty, not an image, over the pixel limit, not the `expected` size, truncated
-    or corrupt, decoded at another size than its header says).
+    `pixel_format` "bgr" (OpenCV's order) or "rgb" (the same pixels, the channels reversed: TurboJPEG writes them in
+    that order itself, so a caller that wants RGB saves a `cv2.cvtColor`). A region that misses the image gives a
+    0-pixel-wide or -high array. ImageError naming `name` as `images.decode_image` raises it (empty, not an image,
+    over the pixel limit, not the `expected` size, truncated or corrupt, decoded at another size than its header
+    says).
     """
     if reduce not in REDUCED_FLAGS:
         raise ValueError(f"reduce must be one of {sorted(REDUCED_FLAGS)}, got {reduce!r}")
+    if pixel_format not in _TJPF:
+        raise ValueError(f"pixel_format must be one of {sorted(_TJPF)}, got {pixel_format!r}")
     if not all(math.isfinite(v) for v in region):
         raise ValueError(f"region must be 4 finite numbers, got {region!r}")
     data = np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)  # TurboJPEG reads it through a pointer
-    size = checked_size(data, name, expected)
-    frame_size = (-(-size[0] // reduce), -(-size[1] // reduce))
-    x0, y0, x1, y1 = scaled_box(region, size, reduce)
     library = turbojpeg()
     if library is not None and data[:2].tobytes() == _SOI and _has_end(data):
-        # A region that misses the image still decodes its first iMCU: the file's tables and first scan are read.
-        probe = (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else (0, 0, 1, 1)
-        pixels = library.decode(data, reduce, probe)
-        if pixels is not None:
-            if probe != (x0, y0, x1, y1):
-                pixels = np.zeros((y1 - y0, x1 - x0, 3), dtype=np.uint8)  # no pixel: one side is 0
-            return DecodedRegion(pixels, (x0, y0), frame_size)
+        header = library.header(data)
+        if header is not None:  # its size is the one `checked_size` reads, without a second header walk
+            size = check_size(header.size, name, expected)
+            x0, y0, x1, y1 = scaled_box(region, size, reduce)
+            # A region that misses the image still decodes its first iMCU: the file's tables and first scan are read.
+            probe = (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else (0, 0, 1, 1)
+            pixels = library.decode(data, reduce, probe, pixel_format, header)
+            if pixels is not None:
+                if probe != (x0, y0, x1, y1):
+                    pixels = np.zeros((y1 - y0, x1 - x0, 3), dtype=np.uint8)  # no pixel: one side is 0
+                return DecodedRegion(pixels, (x0, y0), (-(-size[0] // reduce), -(-size[1] // reduce)))
+    x0, y0, x1, y1 = scaled_box(region, checked_size(data, name, expected), reduce)
     image = decode_image_bytes(data, name, reduce, expected)  # a PNG named .jpg too; OpenCV judges broken files
-    return DecodedRegion(image[y0:y1, x0:x1], (x0, y0), (image.shape[1], image.shape[0]))
+    pixels = image[y0:y1, x0:x1]
+    if pixel_format == "rgb":
+        pixels = cv2.cvtColor(pixels, cv2.COLOR_BGR2RGB) if pixels.size else pixels[..., ::-1].copy()
+    return DecodedRegion(pixels, (x0, y0), (image.shape[1], image.shape[0]))
 
 
 __all__ = ["DecodedRegion", "decode_region", "decoder_name", "scaled_box", "turbojpeg"]
