@@ -42,6 +42,7 @@ import cv2
 import numpy as np
 
 from uoht_data.images import IGNORE_ORIENTATION, REDUCED_FLAGS, check_size, checked_size, decode_image_bytes
+from uoht_data.jpeg_restart import region_jpeg, restart_layout
 
 # TurboJPEG 3 (turbojpeg.h): tj3Init's TJINIT_DECOMPRESS, the TJPARAMs read and set, the pixel formats (TJPF_*).
 _TJINIT_DECOMPRESS = 1
@@ -299,6 +300,18 @@ def _has_end(data: np.ndarray) -> bool:
     return _EOI in data[-16:].tobytes() or _EOI in data[-_TAIL:].tobytes()  # most files end with it
 
 
+def _from_restart_intervals(library: _TurboJpeg, data: np.ndarray, reduce: int, box: tuple[int, int, int, int],
+                            pixel_format: str) -> np.ndarray | None:
+    """The pixels of `box` (at 1/reduce) decoded from the restart intervals it needs alone (`jpeg_restart`), for a
+    JPEG laid out for it; None when it is not, or when TurboJPEG does not decode those intervals cleanly."""
+    layout = restart_layout(data)
+    if layout is None:
+        return None
+    part, (left, top) = region_jpeg(layout, data, box, reduce)
+    x0, y0, x1, y1 = box
+    return library.decode(part, reduce, (x0 - left, y0 - top, x1 - left, y1 - top), pixel_format)
+
+
 def decode_region(data: np.ndarray, name: Path | str, region: tuple[float, float, float, float], reduce: int = 1,
                   expected: tuple[int, int] | None = None, pixel_format: str = "bgr") -> DecodedRegion:
     """The pixels of `region` (x0, y0, x1, y1 in full-resolution pixels, exclusive ends; clipped to the image) of
@@ -326,7 +339,9 @@ def decode_region(data: np.ndarray, name: Path | str, region: tuple[float, float
             x0, y0, x1, y1 = scaled_box(region, size, reduce)
             # A region that misses the image still decodes its first iMCU: the file's tables and first scan are read.
             probe = (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else (0, 0, 1, 1)
-            pixels = library.decode(data, reduce, probe, pixel_format, header)
+            pixels = _from_restart_intervals(library, data, reduce, probe, pixel_format)
+            if pixels is None:
+                pixels = library.decode(data, reduce, probe, pixel_format, header)
             if pixels is not None:
                 if probe != (x0, y0, x1, y1):
                     pixels = np.zeros((y1 - y0, x1 - x0, 3), dtype=np.uint8)  # no pixel: one side is 0
