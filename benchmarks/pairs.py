@@ -407,10 +407,21 @@ def decoder_table(manifest: Manifest, pairs: list[Pair], repeats: int) -> None:
         candidates["turbojpeg whole"] = whole
         candidates["lossless crop"] = lossless_crop_then_decode(library)
         candidates["turbojpeg region"] = lambda data, box, reduce: library.decode(data, reduce, box)
+        # decode_region as PairDataset calls it (header checks included); then on a lossless copy of each frame
+        # with restart markers (`jpeg_relayout.with_restarts`, as a store could hold it): the intervals alone
+        candidates["decode_region"] = lambda data, box, reduce: decode_region(
+            data, "frame.jpg", tuple(v * reduce for v in box), reduce).image
+        from uoht_data.jpeg_relayout import with_restarts  # noqa: PLC0415 - this table's only user
+
+        relaid = {id(data): np.frombuffer(with_restarts(data) or b"", np.uint8) for data in files.values()}
+        print(f"restart copies: {sum(len(c) for c in relaid.values()) / sum(len(d) for d in files.values()):.3f}x "
+              f"the files' bytes, {sum(not len(c) for c in relaid.values())} frames not copied")
+        candidates["restart intervals"] = lambda data, box, reduce: decode_region(
+            relaid[id(data)], "frame.jpg", tuple(v * reduce for v in box), reduce).image
     else:
         print("no TurboJPEG 3 library: its rows are left out (pip install turbojpeg)")
     print(f"ms per decode on one core (best of {repeats}, cpu time; the regions and reductions the pairs decode; "
-          "* = pixels not OpenCV's)")
+          f"* = pixels not OpenCV's); {load_average()}")
     print(f"{'decodes of':<22}{'count':>6}" + "".join(f"{name:>18}" for name in candidates))
     by_size: dict[str, list] = {}
     for convention, made in decodes.items():

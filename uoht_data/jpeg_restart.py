@@ -107,13 +107,13 @@ def restart_layout(data: np.ndarray) -> RestartLayout | None:
     scan = data[start:-2]
     if scan.size and scan[-1] == 0xFF:
         return None
-    marks = np.flatnonzero(scan[:-1] == 0xFF)
+    marks = (scan == 0xFF).nonzero()[0]  # every FF but the last byte's, which is not one
     after = scan[marks + 1]
     restarts = marks[(after & 0xF8) == _RST0]
     per_row, rows = -(-size[0] // mcu[0]) // interval, -(-size[1] // mcu[1])
     if len(restarts) + np.count_nonzero(after == 0) != len(marks) or len(restarts) != per_row * rows - 1:
         return None  # another marker or a fill byte inside the scan, or an RST lost or added
-    if not np.array_equal(scan[restarts + 1], _RST0 + np.arange(len(restarts)) % 8):
+    if not np.array_equal(scan[restarts + 1], (np.arange(len(restarts), dtype=np.uint8) & 7) + _RST0):
         return None
     starts = np.concatenate([[0], restarts + 2]) + start
     ends = np.concatenate([restarts, [scan.size]]) + start
@@ -123,7 +123,11 @@ def restart_layout(data: np.ndarray) -> RestartLayout | None:
 def region_jpeg(layout: RestartLayout, data: np.ndarray, box: tuple[int, int, int, int],
                 reduce: int) -> tuple[np.ndarray, tuple[int, int]]:
     """A JPEG of the intervals of `data` (laid out as `layout`) that `box` (x0, y0, x1, y1 at 1/reduce, not empty)
-    needs, one MCU of margin on each side, and where its top-left pixel sits at 1/reduce in the whole image."""
+    needs, one MCU of margin on each side, and where its top-left pixel sits at 1/reduce in the whole image.
+
+    Each MCU row's intervals lie side by side in the file, with their RST markers between them: one slice per row
+    (the marker after its last interval included), then every marker renumbered from RST0 and the last one made
+    the end-of-image marker."""
     (width, height), (mcu_w, mcu_h), n = layout.size, layout.mcu, layout.interval
     per_row, rows = layout.grid
     step_x, step_y = max(1, mcu_w // reduce), max(1, mcu_h // reduce)
@@ -134,17 +138,20 @@ def region_jpeg(layout: RestartLayout, data: np.ndarray, box: tuple[int, int, in
     sub_h = height - top * mcu_h if bottom == rows else (bottom - top) * mcu_h
     head = bytearray(layout.head)
     head[layout.sof_at + 5 : layout.sof_at + 9] = struct.pack(">HH", sub_h, sub_w)
+    first = np.arange(top, bottom) * per_row + left  # each row's first interval
+    intervals = first[:, None] + np.arange(right - left)  # (rows, intervals) of the region
+    begin = layout.starts[first].tolist()
+    stop = (layout.ends[intervals[:, -1]] + 2).tolist()  # a row's data ends with the marker after its last interval
     raw = memoryview(data).cast("B")
-    pieces: list[bytes | memoryview] = [bytes(head)]
-    count = 0
-    for row in range(top, bottom):
-        for k in range(row * per_row + left, row * per_row + right):
-            if count:
-                pieces.append(bytes((0xFF, _RST0 + (count - 1) % 8)))
-            pieces.append(raw[layout.starts[k] : layout.ends[k]])
-            count += 1
-    pieces.append(_EOI)
-    return np.frombuffer(b"".join(pieces), np.uint8), (left * n * mcu_w // reduce, top * mcu_h // reduce)
+    out = np.frombuffer(bytearray(b"".join([head, *(raw[a:b] for a, b in zip(begin, stop, strict=True))])), np.uint8)
+    offset, at = [], len(head)  # where each row's first byte of `data` lands in `out`, minus that byte's position
+    for a, b in zip(begin, stop, strict=True):
+        offset.append(at - a)
+        at += b - a
+    markers = (layout.ends[intervals] + np.array(offset)[:, None]).reshape(-1)
+    out[markers + 1] = (np.arange(markers.size, dtype=np.uint8) & 7) + _RST0
+    out[markers[-1] + 1] = 0xD9
+    return out, (left * n * mcu_w // reduce, top * mcu_h // reduce)
 
 
 __all__ = ["RestartLayout", "region_jpeg", "restart_layout"]
