@@ -42,7 +42,7 @@ import cv2
 import numpy as np
 
 from uoht_data.images import IGNORE_ORIENTATION, REDUCED_FLAGS, check_size, checked_size, decode_image_bytes
-from uoht_data.jpeg_restart import region_jpeg, restart_layout
+from uoht_data.jpeg_restart import region_jpeg, restart_layout, saves_work
 
 # TurboJPEG 3 (turbojpeg.h): tj3Init's TJINIT_DECOMPRESS, the TJPARAMs read and set, the pixel formats (TJPF_*).
 _TJINIT_DECOMPRESS = 1
@@ -301,9 +301,12 @@ def _has_end(data: np.ndarray) -> bool:
 
 
 def _from_restart_intervals(library: _TurboJpeg, data: np.ndarray, reduce: int, box: tuple[int, int, int, int],
-                            pixel_format: str) -> np.ndarray | None:
+                            pixel_format: str, header: _Header | None = None) -> np.ndarray | None:
     """The pixels of `box` (at 1/reduce) decoded from the restart intervals it needs alone (`jpeg_restart`), for a
-    JPEG laid out for it; None when it is not, or when TurboJPEG does not decode those intervals cleanly."""
+    JPEG laid out for it; None when it is not, when that saves too little (`saves_work`, from its `header` when
+    given), or when TurboJPEG does not decode those intervals cleanly."""
+    if header is not None and not saves_work(header.size, header.imcu, box, reduce):
+        return None
     layout = restart_layout(data)
     if layout is None:
         return None
@@ -339,7 +342,7 @@ def decode_region(data: np.ndarray, name: Path | str, region: tuple[float, float
             x0, y0, x1, y1 = scaled_box(region, size, reduce)
             # A region that misses the image still decodes its first iMCU: the file's tables and first scan are read.
             probe = (x0, y0, x1, y1) if x1 > x0 and y1 > y0 else (0, 0, 1, 1)
-            pixels = _from_restart_intervals(library, data, reduce, probe, pixel_format)
+            pixels = _from_restart_intervals(library, data, reduce, probe, pixel_format, header)
             if pixels is None:
                 pixels = library.decode(data, reduce, probe, pixel_format, header)
             if pixels is not None:

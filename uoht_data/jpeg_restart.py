@@ -28,6 +28,10 @@ _OTHER_SOF = frozenset(range(0xC2, 0xD0)) - {0xC4, 0xC8, 0xCC}  # progressive, l
 _NO_SEGMENT = frozenset([0x01, *range(0xD0, 0xDA), 0xFF])  # TEM, RSTn, SOI, EOI stand alone; FF is a fill byte
 _FULL_SCAN = b"\x00\x3f\x00"  # a sequential scan's Ss 0, Se 63, Ah 0 and Al 0
 _RST0, _EOI = 0xD0, b"\xff\xd9"
+# The share of a cropping-region decode's MCUs under which a region is decoded from its intervals: above it the
+# marker scan of the whole file (~0.1 ms for 200 kB) costs about what the intervals save (benchmarks/pairs.py
+# --decoders: a 640x480 frame's search regions, ~40 % of the frame, gain nothing; a 1280x720 frame's, 2x).
+_SAVING = 0.5
 
 
 class RestartLayout(NamedTuple):
@@ -120,6 +124,18 @@ def restart_layout(data: np.ndarray) -> RestartLayout | None:
     return RestartLayout(bytes(view[:start]), sof_at, size, mcu, interval, starts, ends)
 
 
+def saves_work(size: tuple[int, int], mcu: tuple[int, int], box: tuple[int, int, int, int], reduce: int) -> bool:
+    """Whether decoding `box` (at 1/reduce, not empty) of an image of stored `size` and `mcu` from its intervals
+    alone is worth the file's marker scan (`restart_layout`): when the MCUs it needs, margins included, are at most
+    `_SAVING` of those a cropping-region decode entropy-decodes (every row down to the region's, at full width)."""
+    (mcu_w, mcu_h), (x0, y0, x1, y1) = mcu, box
+    step_x, step_y = max(1, mcu_w // reduce), max(1, mcu_h // reduce)
+    columns, rows = -(-size[0] // mcu_w), -(-size[1] // mcu_h)
+    top, bottom = max(0, y0 // step_y - 1), min(rows, (y1 - 1) // step_y + 2)
+    left, right = max(0, x0 // step_x - 1), min(columns, (x1 - 1) // step_x + 2)
+    return (bottom - top) * (right - left) <= _SAVING * bottom * columns
+
+
 def region_jpeg(layout: RestartLayout, data: np.ndarray, box: tuple[int, int, int, int],
                 reduce: int) -> tuple[np.ndarray, tuple[int, int]]:
     """A JPEG of the intervals of `data` (laid out as `layout`) that `box` (x0, y0, x1, y1 at 1/reduce, not empty)
@@ -154,4 +170,4 @@ def region_jpeg(layout: RestartLayout, data: np.ndarray, box: tuple[int, int, in
     return out, (left * n * mcu_w // reduce, top * mcu_h // reduce)
 
 
-__all__ = ["RestartLayout", "region_jpeg", "restart_layout"]
+__all__ = ["RestartLayout", "region_jpeg", "restart_layout", "saves_work"]
