@@ -12,6 +12,8 @@ import random
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 import uoht_data.jpeg_region as jpeg_region
@@ -150,3 +152,18 @@ def test_a_truncated_file_laid_out_for_it_is_the_whole_decoders_error() -> None:
         with pytest.raises(ImageError, match="truncated or corrupt") as caught:
             decode_region(data[:cut], "seq/00000007.jpg", (0, 0, 40, 16), 1)
         assert "seq/00000007.jpg" in str(caught.value)
+
+
+_BASE = _jpeg((64, 48), restart_marker_blocks=2).tobytes()
+_SCAN = _BASE.index(b"\xff\xda")
+
+
+@settings(max_examples=300, deadline=None)
+@given(cut=st.integers(2, _SCAN + 40), junk=st.binary(max_size=200), tail=st.booleans())
+def test_the_layout_check_takes_any_bytes(cut: int, junk: bytes, tail: bool) -> None:
+    """Any bytes after a JPEG's first `cut` bytes (a header cut anywhere, junk, an end-of-image marker or not): the
+    layout check answers None or a layout without raising, and `decode_region` gives OpenCV's answer."""
+    data = np.frombuffer(_BASE[:cut] + junk + (b"\xff\xd9" if tail else b""), np.uint8)
+    layout = restart_layout(data)
+    assert layout is None or layout.size == (64, 48)
+    _same_as_opencv(data, (10, 10, 40, 30), 1)

@@ -77,7 +77,8 @@ def _header(view: memoryview) -> tuple[int, int, tuple[int, int], tuple[int, int
         elif code == 0xDA:
             if sof is None or not interval or not width or not height or min(min(f) for f in factors) < 1:
                 return None
-            if length != 6 + 2 * view[at + 4] or view[at + 4] != len(factors) or view[end - 3 : end] != _FULL_SCAN:
+            count = view[at + 4] if length >= 8 else 0
+            if count != len(factors) or length != 6 + 2 * count or view[end - 3 : end] != _FULL_SCAN:
                 return None
             # a one-component scan's MCU is one block
             mcu = (8, 8) if len(factors) == 1 else (8 * max(h for h, _ in factors), 8 * max(v for _, v in factors))
