@@ -3,7 +3,7 @@
 `decode_region(data, name, region, reduce, expected, pixel_format)` gives the BGR (or RGB) pixels of `region`
 (full-resolution pixels, clipped to the image) decoded at 1/`reduce`, and where they sit in the image decoded whole
 at that scale. The pixels are the same as `cv2.imdecode` of the whole file, sliced (tests/test_region_decode.py
-checks it on 4:2:0, 4:2:2, 4:4:4, grayscale and progressive JPEGs of sizes that are not multiples of 16). Two
+checks it on 4:2:0, 4:2:2, 4:4:4, grayscale and progressive JPEGs of sizes that are not multiples of 16). These
 decoders give them:
 
 - TurboJPEG 3's cropping region (`tj3SetCroppingRegion`: libjpeg-turbo's `jpeg_crop_scanline` and
@@ -12,6 +12,10 @@ decoders give them:
   the region's iMCU columns are transformed and colour-converted. Its edge columns and rows differ from a whole
   decode (the chroma upsampling there has no neighbours), so the region asked of it is widened by one iMCU on
   each side and the widening sliced off.
+- TurboJPEG of a smaller JPEG made of the restart intervals the region needs (`jpeg_restart`), for a file with a
+  restart marker every N MCUs (N dividing an MCU row, as `jpeg_relayout.with_restarts` lays a copy out) where that
+  saves work: no row above the region nor column beside it is entropy-decoded. Any other file, or a failure,
+  goes to the cropping region above.
 - `cv2.imdecode` of the whole image at 1/`reduce` (OpenCV's own libjpeg-turbo, IMREAD_REDUCED_*), sliced: when
   no TurboJPEG 3 is found, and for every file it does not decode cleanly (CMYK, 12-bit, lossless, a progressive
   file missing its last scans, a warning such as corrupt data, a missing end-of-image marker). OpenCV then
