@@ -5,6 +5,7 @@ cut short, damaged, not a JPEG) gets None and stays as it is.
 """
 
 import io
+import struct
 
 import cv2
 import numpy as np
@@ -71,8 +72,11 @@ def test_files_that_cannot_be_copied_losslessly_get_none() -> None:
     data = _jpeg("4:2:0", (333, 241))
     flipped = data.copy()
     flipped[len(data) // 2 : len(data) // 2 + 30] ^= 0x5A
+    bomb = bytearray(data.tobytes())
+    sof = bomb.find(b"\xff\xc0")
+    bomb[sof + 5 : sof + 9] = struct.pack(">HH", 20_000, 20_000)  # a decompression bomb's header: never transformed
     for bad in (_jpeg("cmyk", (64, 48)), data[: len(data) // 2], data[:300], np.frombuffer(b"not a jpeg", np.uint8),
-                np.zeros(0, np.uint8)):
+                np.zeros(0, np.uint8), np.frombuffer(bytes(bomb), np.uint8)):
         assert with_restarts(bad) is None
     copy = with_restarts(flipped)  # damaged scan data: no copy, or one with the damaged file's own pixels
     if copy is not None:

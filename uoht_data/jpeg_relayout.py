@@ -18,7 +18,7 @@ import struct
 import cv2
 import numpy as np
 
-from uoht_data.images import IGNORE_ORIENTATION
+from uoht_data.images import IGNORE_ORIENTATION, size_problem
 from uoht_data.jpeg_region import _IMCU, turbojpeg
 from uoht_data.jpeg_restart import restart_layout
 
@@ -62,8 +62,8 @@ def _interval(columns: int, most: int) -> int:
 def with_restarts(data: np.ndarray, interval: int = 8) -> bytes | None:
     """The JPEG `data` (uint8) with a restart marker every `interval` MCUs or fewer (the largest count that divides
     an MCU row), its coefficients, tables, APPn and COM segments unchanged; None when there is no TurboJPEG 3, the
-    file is not an 8-bit lossy JPEG TurboJPEG reads cleanly, or the copy does not decode to the original's
-    pixels (then the original is kept as it is)."""
+    file is not an 8-bit lossy JPEG TurboJPEG reads cleanly, its header is over `images.MAX_IMAGE_PIXELS`, or the
+    copy does not decode to the original's pixels (then the original is kept as it is)."""
     library = turbojpeg()
     data = np.ascontiguousarray(data, dtype=np.uint8).reshape(-1)
     if library is None or interval < 1 or data.size < 4:
@@ -99,6 +99,8 @@ def _tiles(lib: ctypes.CDLL, handle: int, data: np.ndarray, most: int) -> bytes 
     if any(lib.tj3Set(handle, param, 0) for param in (_TJPARAM_OPTIMIZE, _TJPARAM_PROGRESSIVE, _TJPARAM_ARITHMETIC)):
         return None
     width, height = lib.tj3Get(handle, _TJPARAM_JPEGWIDTH), lib.tj3Get(handle, _TJPARAM_JPEGHEIGHT)
+    if size_problem((width, height), "") is not None:
+        return None  # over MAX_IMAGE_PIXELS: its coefficients alone would take gigabytes
     columns, rows = -(-width // imcu[0]), -(-height // imcu[1])
     n = _interval(columns, most)
     span = n * imcu[0]
