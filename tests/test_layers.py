@@ -8,7 +8,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "uoht_data"
 # stage (first name under uoht_data) -> rank; helpers every stage may use are rank 0
 RANKS = {
     "__init__": 0, "errors": 0, "_toml": 0, "_arrow": 0, "domain": 0, "layouts": 0, "images": 0, "workers": 0,
-    "jpeg_region": 0, "names": 0, "video": 0, "locking": 0, "_files": 0, "threads": 0,
+    "jpeg_region": 0, "jpeg_restart": 0, "jpeg_relayout": 0, "names": 0, "video": 0, "locking": 0, "_files": 0, "threads": 0,
     "spec": 1, "sources": 2, "manifest": 3, "store": 4, "sampling": 4, "pairs": 4, "mbpp": 4, "balance": 5,
     "tracker": 6, "evaluation": 7, "view": 8, "demo": 9,
 }
