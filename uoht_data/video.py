@@ -24,6 +24,8 @@ _FRAME = re.compile(r"(?P<video>.+\.mp4)#(?P<index>[0-9]{1,9})", re.IGNORECASE)
 _CONTAINERS = {b"moov", b"trak", b"mdia", b"minf", b"stbl"}  # the ISO-BMFF boxes on the way to a track's stsz
 _MOOV_LIMIT = 1 << 28  # bytes: a moov larger than 256 MB is not a WebUOT-1M clip's (theirs are tens of KB)
 _HEAD = 1 << 16  # bytes read at once from a file's start
+_HEADER = struct.Struct(">I4s")  # an ISO-BMFF box header: 32-bit size, 4-byte type
+_COUNT = struct.Struct(">I")
 
 
 @dataclass(frozen=True)
@@ -76,7 +78,7 @@ def probe(path: Path | str) -> VideoInfo:
     if moov is None:
         return VideoInfo(0, "no moov box in the MP4 (cut short, or not a video)")
     try:
-        counts = list(_video_tracks(moov))
+        counts = _video_tracks(moov)
     except (_Broken, struct.error) as exc:
         return VideoInfo(0, f"broken moov box: {exc}")
     if not counts:
@@ -137,34 +139,41 @@ def _boxes(file: _Head, start: int, end: int) -> Iterator[tuple[bytes, int, int]
         position += size
 
 
-def _children(data: bytes, start: int, end: int) -> Iterator[tuple[bytes, int, int]]:
-    """The boxes inside `data[start:end]`: (type, first byte after the 8-byte header, end)."""
-    position = start
-    while position + 8 <= end:
-        size, kind = struct.unpack_from(">I4s", data, position)
-        if size < 8 or position + size > end:
-            raise _Broken(f"box {kind.decode('latin-1')!r} at byte {position} of the moov box runs past its parent")
-        yield kind, position + 8, position + size
+def _past_parent(kind: bytes, position: int) -> str:
+    return f"box {kind.decode('latin-1')!r} at byte {position} of the moov box runs past its parent"
+
+
+def _video_tracks(moov: bytes) -> list[int]:
+    """The `stsz` sample count of every track of a moov box (its body) whose handler is `vide`, in track order.
+
+    The boxes of each level are walked in file order and every container's children after its siblings (the last
+    `hdlr` and `stsz` seen in a track count); a box smaller than its header or running past its parent is `_Broken`.
+    Loops rather than a generator per container: ~3x faster over WebUOT-1M's 1,500 clips (~20 boxes each)."""
+    unpack, counts, total, position = _HEADER.unpack_from, [], len(moov), 0
+    while position + 8 <= total:
+        size, kind = unpack(moov, position)
+        if size < 8 or position + size > total:
+            raise _Broken(_past_parent(kind, position))
+        if kind == b"trak":
+            handler, samples = None, None
+            stack = [(position + 8, position + size)]
+            while stack:
+                at, stop = stack.pop()
+                while at + 8 <= stop:
+                    child_size, child = unpack(moov, at)
+                    if child_size < 8 or at + child_size > stop:
+                        raise _Broken(_past_parent(child, at))
+                    if child == b"hdlr":
+                        handler = moov[at + 16:at + 20]  # version/flags, pre_defined, then the handler type
+                    elif child == b"stsz":
+                        samples = _COUNT.unpack_from(moov, at + 16)[0]  # after version/flags and sample_size
+                    elif child in _CONTAINERS:
+                        stack.append((at + 8, at + child_size))
+                    at += child_size
+            if handler == b"vide" and samples is not None:
+                counts.append(samples)
         position += size
-
-
-def _video_tracks(moov: bytes) -> Iterator[int]:
-    """The `stsz` sample count of every track of a moov box (its body) whose handler is `vide`, in track order."""
-    for kind, start, end in _children(moov, 0, len(moov)):
-        if kind != b"trak":
-            continue
-        handler, samples = None, None
-        stack = [(start, end)]
-        while stack:
-            for child, body, stop in _children(moov, *stack.pop()):
-                if child == b"hdlr":
-                    handler = moov[body + 8:body + 12]  # version/flags, pre_defined, then the handler type
-                elif child == b"stsz":
-                    samples = struct.unpack_from(">I", moov, body + 8)[0]  # after version/flags and sample_size
-                elif child in _CONTAINERS:
-                    stack.append((body, stop))
-        if handler == b"vide" and samples is not None:
-            yield samples
+    return counts
 
 
 def read_video_frame(path: Path, index: int) -> np.ndarray | None:

@@ -101,10 +101,31 @@ def read_box_files(paths: list[Path] | list[str], sequences: list[str], threads:
     take ~3 s on one core). Memory: the files are held once, as one joined buffer (each file is a slice of it),
     beside the float32 boxes.
     """
-    results: dict[int, BoxFile] = {}
+    return parse_box_files(gather_box_files(paths, sequences), threads)
+
+
+@dataclass(frozen=True)
+class BoxBytes:
+    """Box files read and normalised (`gather_box_files`), not yet parsed: `joined` holds the readable ones one
+    after the other, each followed by a newline (empty ones left out); `unreadable` maps the index of each other one
+    to its reject."""
+
+    paths: list[Path] | list[str]
+    sequences: list[str]
+    unreadable: dict[int, BoxFile]
+    good: list[int]  # indices of the files read, in order
+    sizes: np.ndarray  # (len(good),) int64 bytes of each, as normalised
+    counts: np.ndarray  # (len(good),) int64 lines of each
+    joined: bytearray
+
+
+def gather_box_files(paths: list[Path] | list[str], sequences: list[str]) -> BoxBytes:
+    """The first half of `read_box_files`: every file read and normalised into one buffer. Apart from the parse, so
+    that a reader can run the parse (which holds no GIL) on a thread beside its own per-sequence work."""
+    unreadable: dict[int, BoxFile] = {}
     good: list[int] = []
     sizes: list[int] = []
-    counts_: list[int] = []
+    counts: list[int] = []
     # Appended to one buffer as read, each with the newline a normalised file lacks (empty files left out): the
     # files are never held twice (a list of them joined afterwards would be, ~400 MB for TrackingNet).
     joined = bytearray()
@@ -112,16 +133,25 @@ def read_box_files(paths: list[Path] | list[str], sequences: list[str], threads:
         try:
             part = _normalise(read_bytes(path))
         except OSError as exc:
-            results[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
+            unreadable[i] = BoxFile(path, None, Reject(sequences[i], str(path), None, f"cannot read: {exc.strerror}"))
             continue
         good.append(i)
         sizes.append(len(part))
-        counts_.append(part.count(b"\n") + 1 if part else 0)
+        counts.append(part.count(b"\n") + 1 if part else 0)
         if part:
             joined += part
             joined += b"\n"
-    counts = np.array(counts_, dtype=np.int64)
-    size = np.array(sizes, dtype=np.int64)
+    return BoxBytes(paths, sequences, unreadable, good, np.array(sizes, dtype=np.int64),
+                    np.array(counts, dtype=np.int64), joined)
+
+
+def parse_box_files(gathered: BoxBytes, threads: bool = False) -> list[BoxFile]:
+    """The second half of `read_box_files`: one strict CSV pass over the joined files, each file that fails it (or
+    that the pass cannot vouch for) parsed alone to name its bad line; one result per path, in order."""
+    paths, sequences, good, counts, joined = (gathered.paths, gathered.sequences, gathered.good, gathered.counts,
+                                              gathered.joined)
+    results = dict(gathered.unreadable)
+    size = gathered.sizes
     stride = np.where(size > 0, size + 1, 0)
     begin = np.cumsum(stride) - stride
     blob_ends = begin + size

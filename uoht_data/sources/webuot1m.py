@@ -18,6 +18,8 @@ Splits: `train` (the `Train` folder) and `test` (`Test`). Class names: none (the
 """
 
 import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
@@ -37,11 +39,11 @@ from uoht_data.sources._common import (
     visible_from_box,
 )
 from uoht_data.sources._frames import verify_sequences
-from uoht_data.sources._listing import list_frames, sequence_folders
+from uoht_data.sources._listing import FrameFolder, list_frames, sequence_folders
 from uoht_data.sources._meta import read_codes, read_sentence, with_meta
-from uoht_data.sources._text import read_box_files
+from uoht_data.sources._text import gather_box_files, parse_box_files
 from uoht_data.spec import SourceSpec
-from uoht_data.video import probe, read_video_frame
+from uoht_data.video import VideoInfo, probe, read_video_frame
 
 FOLDERS = {"train": "Train", "test": "Test"}
 BOX_FILE = "groundtruth_rect.txt"
@@ -91,36 +93,46 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
 def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     """Read the clips of one shard: boxes, frames (imgs/ or the video), attributes, language, images when verified.
 
-    Paths are strings, not `Path`s, and a clip's video is probed without a `stat` first (its absence is looked up
-    only when the probe fails): per clip this is most of the build's time, and the tables are the same."""
+    The box files are read first and their one CSV pass, which holds no GIL, runs on a thread while this one finds
+    every clip's frames (lists imgs/ or reads the video's header) and reads its attribute and language files; then
+    each clip is checked in order, its rejects in the order of a clip-by-clip read (a clip whose boxes or frames
+    fail names no metadata file). Paths are strings, not `Path`s, and a clip's video is probed without a `stat`
+    first (its absence is looked up only when the probe fails): per clip this is most of the build's time, and the
+    tables are the same."""
     root, folder, split_name, clips, verify, workers = shard
     rejects: list[Reject] = []
     base = os.path.join(root, folder)
     clip_dirs = [f"{base}/{clip}" for clip in clips]
-    box_files = read_box_files([f"{d}/{BOX_FILE}" for d in clip_dirs], clips, threads=workers > 1)
+    gathered = gather_box_files([f"{d}/{BOX_FILE}" for d in clip_dirs], clips)
+    with ThreadPoolExecutor(1) as pool:
+        parsing = pool.submit(parse_box_files, gathered, workers > 1)
+        found = [_find_frames(clip, clip_dir) for clip, clip_dir in zip(clips, clip_dirs, strict=True)]
+        codes = [read_codes(f"{d}/attributes.txt", clip, len(ATTRIBUTES)) for clip, d in zip(clips, clip_dirs,
+                                                                                             strict=True)]
+        sentences = [read_sentence(f"{d}/language.txt", clip) for clip, d in zip(clips, clip_dirs, strict=True)]
+        box_files = parsing.result()
     parsed: list[VideoSequence] = []
     attributes: dict[str, dict[str, int]] = {}
     language: dict[str, str] = {}
     videos: dict[str, str] = {}  # clip -> its video, for the clips whose frames come from it
     names = [name for name, _ in ATTRIBUTES]
-    for clip, clip_dir, box_file in zip(clips, clip_dirs, box_files, strict=True):
+    for clip, box_file, frames, (code, bad_code), (sentence, bad_sentence) in zip(
+            clips, box_files, found, codes, sentences, strict=True):
         if box_file.reject or box_file.boxes is None:
             rejects.extend([box_file.reject] if box_file.reject else [])
             continue
-        sequence, video = _frames(clip, f"{folder}/{clip}", clip_dir, box_file.boxes, split_name, rejects)
+        sequence, video = _checked(clip, f"{folder}/{clip}", frames, box_file.boxes, split_name, rejects)
         if sequence is None:
             continue
         parsed.append(sequence)
         if video is not None:
             videos[clip] = video
-        codes, bad = read_codes(f"{clip_dir}/attributes.txt", clip, len(ATTRIBUTES))
-        if bad:
-            rejects.append(bad)
-        elif codes is not None:
-            attributes[clip] = dict(zip(names, codes.tolist(), strict=True))
-        sentence, bad = read_sentence(f"{clip_dir}/language.txt", clip)
-        if bad:
-            rejects.append(bad)
+        if bad_code:
+            rejects.append(bad_code)
+        elif code is not None:
+            attributes[clip] = dict(zip(names, code.tolist(), strict=True))
+        if bad_sentence:
+            rejects.append(bad_sentence)
         if sentence:
             language[clip] = sentence
     verify_rejects: list[Reject] = []
@@ -130,13 +142,35 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     return VideoShard(with_meta(video_scan(parsed, rejects), attributes, language), verify_rejects)
 
 
-def _frames(clip: str, relative: str, clip_dir: str, boxes: np.ndarray, split_name: str, rejects: list[Reject]
-            ) -> tuple[VideoSequence | None, str | None]:
-    """The clip's frames from `imgs/` when present, else from `<clip>.mp4` (returned too); None (with a reject) when
-    their count differs from the boxes' or the frames cannot be found."""
+@dataclass(frozen=True)
+class _Found:
+    """Where a clip's frames are, before its boxes are known: `imgs/` listed (`frames`, or `bad` saying why not), or
+    its video (`video`, with what its header says)."""
+
+    clip_dir: str
+    frames: FrameFolder | None = None
+    bad: Reject | None = None
+    video: str | None = None
+    info: VideoInfo | None = None
+
+
+def _find_frames(clip: str, clip_dir: str) -> _Found:
+    """The clip's `imgs/` listing when the folder is there, else the header of `<clip>.mp4`."""
     imgs = f"{clip_dir}/imgs"
     if os.path.isdir(imgs):
         frames, bad = list_frames(imgs, ("jpg",), clip)
+        return _Found(clip_dir, frames=frames, bad=bad)
+    video = f"{clip_dir}/{clip}.mp4"
+    return _Found(clip_dir, video=video, info=probe(video))
+
+
+def _checked(clip: str, relative: str, found: _Found, boxes: np.ndarray, split_name: str, rejects: list[Reject]
+             ) -> tuple[VideoSequence | None, str | None]:
+    """The clip's sequence from the frames `_find_frames` found and its boxes, with its video when they come from
+    one; None (with a reject) when their count differs from the boxes' or the frames cannot be found."""
+    clip_dir, frames, bad = found.clip_dir, found.frames, found.bad
+    if found.info is None:
+        imgs = f"{clip_dir}/imgs"
         if bad is None and frames is not None and not (frames.contiguous() and int(frames.numbers[0]) == 1):
             bad = Reject(clip, imgs, None, f"imgs/ frames are not 1..{len(frames.numbers)} without a gap")
         if bad is None and frames is not None and len(frames.numbers) != len(boxes):
@@ -147,8 +181,7 @@ def _frames(clip: str, relative: str, clip_dir: str, boxes: np.ndarray, split_na
             return None, None
         template, base, video = f"{escape_template(relative)}/imgs/{frames.template}", 1, None
     else:
-        video = f"{clip_dir}/{clip}.mp4"
-        info = probe(video)
+        video, info = found.video, found.info
         if info.problem is not None and not os.path.exists(video):  # as Path.exists: a dangling link is absent
             rejects.append(Reject(clip, video, None, f"neither imgs/ nor {clip}.mp4 in the clip folder"))
             return None, None
