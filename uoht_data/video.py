@@ -101,7 +101,7 @@ class _Head:
         self._fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
         try:
             self.size = os.lseek(self._fd, 0, os.SEEK_END)  # a FIFO fails here, as a seek does
-            self._head = os.pread(self._fd, min(self.size, _HEAD), 0) if self.size else b""
+            self.head = os.pread(self._fd, min(self.size, _HEAD), 0) if self.size else b""
         except BaseException:
             os.close(self._fd)
             raise
@@ -114,19 +114,22 @@ class _Head:
 
     def read(self, position: int, count: int) -> bytes:
         """Up to `count` bytes from byte `position` (fewer at the end of the file)."""
-        if position + count <= len(self._head):
-            return self._head[position:position + count]
+        if position + count <= len(self.head):
+            return self.head[position:position + count]
         return os.pread(self._fd, count, position)
 
 
 def _boxes(file: _Head, start: int, end: int) -> Iterator[tuple[bytes, int, int]]:
     """The top-level boxes between byte `start` and `end` of `file`: (type, first byte after the header, end)."""
-    position = start
+    position, buffered, unpack = start, file.head, _HEADER.unpack_from
     while position + 8 <= end:
-        head = file.read(position, 8)
-        if len(head) < 8:
-            raise _Broken(f"box header at byte {position} cut short")
-        size, kind = struct.unpack(">I4s", head)
+        if position + 8 <= len(buffered):  # most headers: straight from the first read
+            size, kind = unpack(buffered, position)
+        else:
+            head = file.read(position, 8)
+            if len(head) < 8:
+                raise _Broken(f"box header at byte {position} cut short")
+            size, kind = _HEADER.unpack(head)
         header = 8
         if size == 1:
             (size,), header = struct.unpack(">Q", file.read(position + 8, 8)), 16

@@ -140,13 +140,19 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
     """Assemble the tables of a video source from its parsed sequences."""
     counts = np.array([len(s.boxes) for s in sequences], dtype=np.int64)
     row_sequence, row_frame = _row_index(counts)
+    visible = np.concatenate([s.visible for s in sequences]).astype(bool, copy=False) if sequences else \
+        np.zeros(0, bool)
+    # Visible frames per sequence from one running count (a `sum` per sequence is ~3 us each, 1,500 of them for
+    # WebUOT-1M): the count after a sequence's last frame less the count before its first.
+    seen = np.concatenate([[0], np.cumsum(visible, dtype=np.int64)])
+    ends = np.cumsum(counts)
     frames: dict[str, pa.Array] = {
         # Dictionary-encoded: one string per sequence, not per frame (3.5M strings would dominate the build).
         "sequence": pa.DictionaryArray.from_arrays(pa.array(row_sequence),
                                                    pa.array([s.sequence for s in sequences], pa.string())),
         "frame": pa.array(row_frame),
         **{name: pa.array(_box_column(sequences, k)) for k, name in enumerate("xywh")},
-        "visible": pa.array(np.concatenate([s.visible for s in sequences]) if sequences else [], pa.bool_()),
+        "visible": pa.array(visible, pa.bool_()),
     }
     for name, dtype in FLAG_COLUMNS.items():
         if any(name in s.flags for s in sequences):
@@ -159,7 +165,7 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
         "major_class": pa.array([s.major_class for s in sequences], pa.string()),
         "split": pa.array([s.split for s in sequences], pa.string()),
         "num_frames": pa.array(counts, pa.int32()),
-        "num_visible": pa.array([int(s.visible.sum()) for s in sequences], pa.int32()),
+        "num_visible": pa.array(seen[ends] - seen[ends - counts], pa.int32()),
         "width": pa.array([s.width for s in sequences], pa.int32()),
         "height": pa.array([s.height for s in sequences], pa.int32()),
         "path_template": pa.array([s.path_template for s in sequences], pa.string()),
@@ -262,5 +268,6 @@ def confined(sequences: list["VideoSequence"], rejects: list[Reject]) -> list["V
 
 
 def visible_from_box(boxes: np.ndarray) -> np.ndarray:
-    """w > 0 and h > 0: the box-size part of every dataset's visibility rule (False for NaN sizes too)."""
-    return (boxes[:, 2] > 0) & (boxes[:, 3] > 0)
+    """w > 0 and h > 0: the box-size part of every dataset's visibility rule (False for NaN sizes too: `minimum`
+    passes a NaN on). One comparison of the smaller size, not two and an `and`: ~1,500 calls for WebUOT-1M."""
+    return np.minimum(boxes[:, 2], boxes[:, 3]) > 0
