@@ -262,3 +262,46 @@ def test_a_fifo_or_a_device_named_as_the_clip_is_one_reject_not_a_hang(tmp_path:
     assert count == "0" and len(rejects) == 2
     assert rejects[0].startswith(f"{root / 'Train' / 'device' / 'device.mp4'} | no moov box in the MP4")
     assert rejects[1].startswith(f"{root / 'Train' / 'fifo' / 'fifo.mp4'} | cannot read the video: Illegal seek")
+
+
+def test_a_clip_whose_boxes_or_frames_fail_names_no_metadata_file(tmp_path: Path) -> None:
+    """The metadata files are read beside the box parse, but a clip rejected for its boxes or its frames is one
+    reject, as when it was read clip by clip: its bad attribute and language files are never named."""
+    root = tmp_path / "WebUOT-1M"
+    bad_boxes = write_clip(root, "a-bad-boxes", _boxes(2), codes=[1] * 3, language=b"\xff")
+    (bad_boxes / "groundtruth_rect.txt").write_bytes(b"1,2,3,4\n1,2,x,4\n")
+    write_clip(root, "b-short-video", _boxes(3), frames=2, codes=["y"], language=b"NUL\x00")
+    fifo = write_clip(root, "c-fifo-codes", _boxes(2))
+    (fifo / "groundtruth_rect.txt").write_bytes(b"")
+    (fifo / "attributes.txt").unlink()
+    os.mkfifo(fifo / "attributes.txt")
+    write_clip(root, "d-good", _boxes(2), codes=[1] * 3)
+    result = _scan(root)
+    assert result.sequences.column("sequence").to_pylist() == ["d-good"]
+    assert [(Path(r.path).relative_to(root).as_posix(), r.line, r.reason) for r in result.rejects] == [
+        ("Train/a-bad-boxes/groundtruth_rect.txt", 2, "not a decimal number 'x' in line '1,2,x,4'"),
+        ("Train/b-short-video/b-short-video.mp4", None, "2 frames in the video for 3 boxes in groundtruth_rect.txt"),
+        ("Train/c-fifo-codes/groundtruth_rect.txt", None, "empty box file"),
+        ("Train/d-good/attributes.txt", None, "3 attribute codes, expected 23; kept, no attributes")]
+
+
+@pytest.mark.parametrize("largesize", [False, True])
+def test_probe_reads_a_moov_past_the_first_read(tmp_path: Path, largesize: bool) -> None:
+    """A clip whose mdat is larger than the probe's first read (64 KB), its size in 32 or 64 bits: the moov is read
+    where the box sizes say, and the frame count is the same as the unpadded clip's."""
+    import struct
+
+    from uoht_data.video import probe
+
+    folder = write_clip(tmp_path, "clip", _boxes(7))
+    path = folder / "clip.mp4"
+    data = path.read_bytes()
+    at = data.find(b"mdat") - 4
+    size = struct.unpack_from(">I", data, at)[0]
+    body = data[at + 8:at + size] + bytes(100_000)
+    header = struct.pack(">I4sQ", 1, b"mdat", len(body) + 16) if largesize else struct.pack(">I4s", len(body) + 8,
+                                                                                              b"mdat")
+    path.write_bytes(data[:at] + header + body + data[at + size:])
+    assert probe(path).frames == 7 and probe(path).problem is None
+    path.write_bytes(path.read_bytes()[:-10])
+    assert "runs past the end of the file" in probe(path).problem
