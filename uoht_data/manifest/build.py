@@ -6,7 +6,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import ExitStack, contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -119,9 +119,10 @@ def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: i
         try:
             with writing(given):
                 make_build_folder(tmp)
-            # Writer threads with workers > 1: pyarrow writes without the GIL, beside the next source's assembly
-            # and, for the last source's frames, beside the sequences' write.
-            with ThreadPoolExecutor(workers) if workers > 1 else nullcontext() as writer:
+            # Writer threads: pyarrow writes without the GIL, beside the next source's assembly (workers > 1) and,
+            # for the last source's frames, beside the sequences' and rejects' write (any workers: nothing is read
+            # after it, so the thread holds no more in memory than this one would).
+            with ThreadPoolExecutor(max(1, workers)) as writer:
                 scans, writes = _scan_and_write_frames(spec, tmp, workers, on_source, engine, address, step, writer,
                                                        given)
                 rejects = _rejects_table(scans)
@@ -156,11 +157,11 @@ def _output_folder(given: Path) -> Path:
 
 
 def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: OnSource | None, engine: str,
-                           address: str | None, step: OnStep, writer: ThreadPoolExecutor | None, given: Path
+                           address: str | None, step: OnStep, writer: ThreadPoolExecutor, given: Path
                            ) -> tuple[list[tuple[SourceSpec, SourceScan]], list[Future]]:
-    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on `writer` if given,
-    else here); returns the scans in spec order without their frames, which are freed once written (the build never
-    holds all sources' frames), and the pending writes."""
+    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on `writer` with
+    `workers` > 1 and for the last source, else here); returns the scans in spec order without their frames, which
+    are freed once written (the build never holds all sources' frames), and the pending writes."""
     scans: dict[int, tuple[SourceSpec, SourceScan]] = {}
     writes: list[Future] = []
     with _shard_map(engine, workers, address) as (shard_map, shards):
@@ -172,7 +173,7 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
                 raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
                                   f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
                                   "allow_empty = true in the spec to build it anyway", source.root)
-            if writer:
+            if workers > 1 or index == len(spec.sources) - 1:
                 writes.append(writer.submit(_write_frames, folder, source, scan.frames))
             else:
                 with writing(given):
