@@ -93,24 +93,24 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
 def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     """Read the clips of one shard: boxes, frames (imgs/ or the video), attributes, language, images when verified.
 
-    The box files are read first and their one CSV pass, which holds no GIL, runs on a thread while this one finds
-    every clip's frames (lists imgs/ or reads the video's header) and reads its attribute and language files; then
-    each clip is checked in order, its rejects in the order of a clip-by-clip read (a clip whose boxes or frames
-    fail names no metadata file). Paths are strings, not `Path`s, and a clip's video is probed without a `stat`
-    first (its absence is looked up only when the probe fails): per clip this is most of the build's time, and the
-    tables are the same."""
+    The box files are read first; then their one CSV pass (which holds no GIL) runs on a thread, the attribute and
+    language files are read on another (mostly system calls, which release it) and this one finds every clip's
+    frames (lists imgs/ or reads the video's header): the build's critical path over WebUOT-1M's 1,500 clips is
+    then this thread's share (benchmarks/webuot_scale.py). Then each clip is checked in order, its rejects in the
+    order of a clip-by-clip read (a clip whose boxes or frames fail names no metadata file). Paths are strings, not
+    `Path`s, and a clip's video is probed without a `stat` first (its absence is looked up only when the probe
+    fails): per clip this is most of the build's time, and the tables are the same."""
     root, folder, split_name, clips, verify, workers = shard
     rejects: list[Reject] = []
     base = os.path.join(root, folder)
     clip_dirs = [f"{base}/{clip}" for clip in clips]
     gathered = gather_box_files([f"{d}/{BOX_FILE}" for d in clip_dirs], clips)
-    with ThreadPoolExecutor(1) as pool:
+    with ThreadPoolExecutor(2) as pool:
         parsing = pool.submit(parse_box_files, gathered, workers > 1)
+        reading = pool.submit(_read_meta, clips, clip_dirs)
         found = [_find_frames(clip, clip_dir) for clip, clip_dir in zip(clips, clip_dirs, strict=True)]
-        codes = [read_codes(f"{d}/attributes.txt", clip, len(ATTRIBUTES)) for clip, d in zip(clips, clip_dirs,
-                                                                                             strict=True)]
-        sentences = [read_sentence(f"{d}/language.txt", clip) for clip, d in zip(clips, clip_dirs, strict=True)]
         box_files = parsing.result()
+        codes, sentences = reading.result()
     parsed: list[VideoSequence] = []
     attributes: dict[str, dict[str, int]] = {}
     language: dict[str, str] = {}
@@ -140,6 +140,13 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
         parsed = _verify(Path(root), parsed, {clip: Path(video) for clip, video in videos.items()}, verify_rejects,
                          workers)
     return VideoShard(with_meta(video_scan(parsed, rejects), attributes, language), verify_rejects)
+
+
+def _read_meta(clips: list[str], clip_dirs: list[str]
+               ) -> tuple[list[tuple[np.ndarray | None, Reject | None]], list[tuple[str | None, Reject | None]]]:
+    """Every clip's attribute codes and language sentence, each with its reject (if any), in clip order."""
+    codes = [read_codes(f"{d}/attributes.txt", clip, len(ATTRIBUTES)) for clip, d in zip(clips, clip_dirs, strict=True)]
+    return codes, [read_sentence(f"{d}/language.txt", clip) for clip, d in zip(clips, clip_dirs, strict=True)]
 
 
 @dataclass(frozen=True)
