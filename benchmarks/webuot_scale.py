@@ -7,7 +7,8 @@
 2. `build_manifest` of it (verify_images off, one process), against the MMOT toolkit's loader on the same layout,
    re-implemented step for step (`toolkit_loader`: `got10k/datasets/uwvlt.py`, class `UWVLT`), taking turns, best of
    `--repeats`: wall time and CPU time (this process's user + system seconds, which other work on a shared machine
-   disturbs less), with the load average. That loader counts no frame without `imgs/`, so the baseline does less
+   disturbs less; the build's includes its helper threads', and the calling thread's alone is shown beside it),
+   with the load average. That loader counts no frame without `imgs/`, so the baseline does less
    than the build (which reads every MP4 header): the ratio flatters the toolkit. Then the build with verify_images
    on (the first and last frame of every clip decoded).
 3. A fresh process: a new interpreter imports uoht, runs `load_manifest` and builds the `HybridSampler` index,
@@ -240,16 +241,17 @@ def frame_costs(with_imgs: Path, frames: int) -> dict[str, float]:
     return costs
 
 
-def alternated(runs: dict[str, Callable[[], object]], repeats: int) -> dict[str, tuple[float, float]]:
+def alternated(runs: dict[str, Callable[[], object]], repeats: int) -> dict[str, tuple[float, float, float]]:
     """Each of `runs` `repeats` times, taking turns (so that the load of a shared machine falls on all alike): its
-    fastest wall-clock time and its fastest CPU time (this process's user + system seconds), both in seconds."""
-    best = {name: (math.inf, math.inf) for name in runs}
+    fastest wall-clock time, its fastest CPU time (this process's user + system seconds, all threads) and its fastest
+    CPU time of the calling thread alone, in seconds."""
+    best = {name: (math.inf, math.inf, math.inf) for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
-            wall, cpu = time.perf_counter(), time.process_time()
+            wall, cpu, own = time.perf_counter(), time.process_time(), time.thread_time()
             run()
-            wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
-            best[name] = (min(best[name][0], wall), min(best[name][1], cpu))
+            wall, cpu, own = time.perf_counter() - wall, time.process_time() - cpu, time.thread_time() - own
+            best[name] = (min(best[name][0], wall), min(best[name][1], cpu), min(best[name][2], own))
     return best
 
 
@@ -298,12 +300,15 @@ def main() -> None:
     print(f"before the build timings: {load_average()}")
     best = alternated({"toolkit": lambda: toolkit_loader(root),
                        "build": lambda: build_manifest(spec(root, False, args.work), args.work / "m")}, args.repeats)
-    (base_wall, base_cpu), (build_wall, build_cpu) = best["toolkit"], best["build"]
+    (base_wall, base_cpu, _), (build_wall, build_cpu, build_own) = best["toolkit"], best["build"]
     rows = len(load_manifest(args.work / "m"))
     print(f"build (verify_images off, one process), best of {args.repeats} taking turns, {load_average()}:")
     print(f"  wall: build {build_wall:.2f} s for {rows} clips, MMOT toolkit loader {base_wall:.2f} s -> "
           f"{base_wall / build_wall:.1f}x (goal >= 5x)")
     print(f"  CPU:  build {build_cpu:.2f} s, MMOT toolkit loader {base_cpu:.2f} s -> {base_cpu / build_cpu:.1f}x")
+    print(f"  the build's calling thread alone: {build_own:.2f} s of CPU (the rest is the box parse, the metadata "
+          "reads and the frames write on helper threads: with a core free for them the wall time nears this plus "
+          "the frames write it waits for)")
     verified = best_of(lambda: build_manifest(spec(root, True, args.work), args.work / "mv"), 1)
     print(f"build (verify_images on: first and last frame of every clip decoded): {verified:.2f} s")
     (imported, loaded, indexed), whole, bare = fresh_process(args.work / "m", args.repeats)
