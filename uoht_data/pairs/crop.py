@@ -18,6 +18,7 @@ Coordinates are continuous image coordinates (pixel i spans [i, i + 1]), as in `
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -31,6 +32,8 @@ from uoht_data.pairs.convention import DEFAULT_CROP_CONVENTION, check_convention
 PAD_BUDGET = 1 << 26
 # Largest crop side cut: OpenCV's image dimensions are 32-bit ints, so OSTrack itself could not cut a larger one.
 MAX_CROP_SIDE = (1 << 31) - 1
+# A 2x3 affine's six numbers, row by row: (a, b, tx, d, e, ty) for u = a X + b Y + tx, v = d X + e Y + ty.
+Affine = tuple[float, float, float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -69,6 +72,10 @@ class CropWindow:
         "exact": resize, flip and rotation in one. "ostrack": the resize of the rounded window only (OpenCV's
         resize samples pixel centres, so its continuous map is u = out / side * (X - x1)); `turn` follows.
         """
+        return _array(self.terms(reduce))
+
+    def terms(self, reduce: int = 1) -> Affine:
+        """`matrix(reduce)` as its six numbers (`Affine`)."""
         if self.convention == "ostrack":
             x1, y1 = self.origin()
             return _affine(self.side, self.out_size, x1 + 0.5 * self.side, y1 + 0.5 * self.side, False, 0.0, reduce)
@@ -77,6 +84,11 @@ class CropWindow:
     def turn(self) -> np.ndarray | None:
         """2x3 affine that mirrors / turns the finished "ostrack" crop about its centre; None when there is none
         (always None under "exact", where the warp does it)."""
+        terms = self.turn_terms()
+        return None if terms is None else _array(terms)
+
+    def turn_terms(self) -> Affine | None:
+        """`turn()` as its six numbers (`Affine`)."""
         if self.convention != "ostrack" or not self.turned:
             return None
         half = 0.5 * self.out_size
@@ -88,18 +100,46 @@ class CropWindow:
         "exact": the pixels' own map. "ostrack": OSTrack's label, c' = out / side * (c - cx) + (out - 1) / 2 about
         the unrounded centre, then `turn`.
         """
+        return _array(self.box_terms())
+
+    def box_terms(self) -> Affine:
+        """`box_matrix()` as its six numbers (`Affine`)."""
         if self.convention != "ostrack":
-            return self.matrix()
+            return self.terms()
         scale = self.out_size / self.side
-        offset = 0.5 * (self.out_size - 1) - scale * np.array([self.cx, self.cy])
-        label = np.array([[scale, 0.0, offset[0]], [0.0, scale, offset[1]]])
-        turn = self.turn()
+        centre = 0.5 * (self.out_size - 1)
+        label = (scale, 0.0, centre - scale * self.cx, 0.0, scale, centre - scale * self.cy)
+        turn = self.turn_terms()
         return label if turn is None else _compose(turn, label)
 
+    def crop_box(self, box: Sequence[float], rotated_box: str = "ellipse") -> np.ndarray:
+        """`transform_box(box, self.box_matrix(), rotated_box)`, without the matrix: the label of `box` (source
+        x, y, w, h at full resolution) in this window's crop pixels, float32."""
+        return _transform_box(box, self.box_terms(), rotated_box)
 
-def _affine(side: float, out_size: int, cx: float, cy: float, hflip: bool, angle: float, reduce: int) -> np.ndarray:
+
+def _array(terms: Affine) -> np.ndarray:
+    """The 2x3 float64 matrix of `terms`."""
+    return np.array([terms[:3], terms[3:]])
+
+
+def _terms(matrix: np.ndarray) -> Affine:
+    """The six numbers of a 2x3 matrix, as float64 (what numpy's arithmetic on it would promote them to)."""
+    return tuple(np.asarray(matrix, dtype=np.float64).ravel().tolist())
+
+
+def _diagonal(terms: Affine) -> bool:
+    """Whether the affine neither turns nor shears (b = d = 0). Then each product of its linear part with a vector
+    or a matrix is a sum with a zero term, exact in any order and with or without a fused multiply-add, and this
+    module computes it in Python floats. numpy's `@` on 2x2 matrices is OpenBLAS's, which fuses (on this machine
+    gemv gives fma(a, x, b * y)): Python's a * x + b * y differs from it in the last bit for about half of all
+    inputs, so the turned affines keep numpy's `@`, bit for bit what they were."""
+    return terms[1] == 0 and terms[3] == 0
+
+
+def _affine(side: float, out_size: int, cx: float, cy: float, hflip: bool, angle: float, reduce: int) -> Affine:
     """Source (decoded 1/reduce) -> crop: scale out/side about (cx, cy) to the crop centre, mirrored, then turned."""
-    # In scalars, not numpy 2x2 products: a pair builds ~4 of these, and small numpy arrays cost ~30 us each.
+    # In scalars, not numpy 2x2 products: small numpy arrays cost microseconds each, and a pair reads ~10 of these.
     theta = math.radians(angle)
     scale = out_size / side
     c, s = scale * math.cos(theta), scale * math.sin(theta)
@@ -108,13 +148,25 @@ def _affine(side: float, out_size: int, cx: float, cy: float, hflip: bool, angle
     # the mirror negates the first column.
     a, b, d, e = c * mirror, s, -s * mirror, c
     half = 0.5 * out_size
-    return np.array([[a * reduce, b * reduce, half - (a * cx + b * cy)],
-                     [d * reduce, e * reduce, half - (d * cx + e * cy)]])
+    return a * reduce, b * reduce, half - (a * cx + b * cy), d * reduce, e * reduce, half - (d * cx + e * cy)
 
 
-def _compose(outer: np.ndarray, inner: np.ndarray) -> np.ndarray:
-    """The 2x3 affine `outer` after `inner`."""
-    return np.concatenate([outer[:, :2] @ inner[:, :2], (outer[:, :2] @ inner[:, 2] + outer[:, 2])[:, None]], axis=1)
+def _compose(outer: Affine, inner: Affine) -> Affine:
+    """The affine `outer` after `inner`."""
+    oa, ob, otx, od, oe, oty = outer
+    ia, ib, itx, id_, ie, ity = inner
+    if _diagonal(outer):
+        return (oa * ia + ob * id_, oa * ib + ob * ie, (oa * itx + ob * ity) + otx,
+                od * ia + oe * id_, od * ib + oe * ie, (od * itx + oe * ity) + oty)
+    o, i = _array(outer), _array(inner)
+    return _terms(np.concatenate([o[:, :2] @ i[:, :2], (o[:, :2] @ i[:, 2] + o[:, 2])[:, None]], axis=1))
+
+
+def _pixel_centre_form(terms: Affine) -> np.ndarray:
+    """OpenCV's 2x3 matrix of the continuous affine `terms`: with pixel centres at i + 0.5 on both sides, the offset
+    becomes A 0.5 + t - 0.5 (its products by 0.5 are exact, so any order of the sum gives numpy's bits)."""
+    a, b, tx, d, e, ty = terms
+    return np.array([[a, b, a * 0.5 + b * 0.5 + tx - 0.5], [d, e, d * 0.5 + e * 0.5 + ty - 0.5]])
 
 
 def crop_side(w: float, h: float, factor: float) -> int:
@@ -127,22 +179,26 @@ def crop_side(w: float, h: float, factor: float) -> int:
     return math.ceil(side)
 
 
-def jittered_window(box: np.ndarray, factor: float, out_size: int, scale_jitter: float, center_jitter: float,
-                    rng: np.random.Generator, convention: str = DEFAULT_CROP_CONVENTION) -> CropWindow:
+def jittered_window(box: Sequence[float], factor: float, out_size: int, scale_jitter: float, center_jitter: float,
+                    rng: np.random.Generator, convention: str = DEFAULT_CROP_CONVENTION, hflip: bool = False,
+                    angle: float = 0.0) -> CropWindow:
     """OSTrack's jitter: w, h each scaled by exp(N(0, 1) * scale_jitter), the centre moved by
-    U(-0.5, 0.5) * center_jitter * sqrt(w' h') on each axis, side = ceil(sqrt(w' h') * factor).
+    U(-0.5, 0.5) * center_jitter * sqrt(w' h') on each axis, side = ceil(sqrt(w' h') * factor); the window
+    mirrored (`hflip`) and turned (`angle`) as given.
 
     With both jitters 0 (the template) no random number is drawn.
     """
-    x, y, w, h = (float(v) for v in box)
+    x, y, w, h = map(float, box.tolist() if isinstance(box, np.ndarray) else box)
     cx, cy = x + 0.5 * w, y + 0.5 * h
     if scale_jitter:
-        w, h = (v * math.exp(z * scale_jitter) for v, z in zip((w, h), rng.standard_normal(2), strict=True))
+        zw, zh = rng.standard_normal(2).tolist()
+        w, h = w * math.exp(zw * scale_jitter), h * math.exp(zh * scale_jitter)
     if center_jitter:
         reach = center_jitter * math.sqrt(max(w * h, 0.0))
-        dx, dy = (rng.random(2) - 0.5) * reach
-        cx, cy = cx + dx, cy + dy
-    return CropWindow(cx=cx, cy=cy, side=crop_side(w, h, factor), out_size=out_size, convention=convention)
+        uw, uh = rng.random(2).tolist()
+        cx, cy = cx + (uw - 0.5) * reach, cy + (uh - 0.5) * reach
+    return CropWindow(cx=cx, cy=cy, side=crop_side(w, h, factor), out_size=out_size, hflip=hflip, angle=angle,
+                      convention=convention)
 
 
 def reduction(windows: list[CropWindow], allowed: tuple[int, ...] = (8, 4, 2)) -> int:
@@ -153,10 +209,12 @@ def reduction(windows: list[CropWindow], allowed: tuple[int, ...] = (8, 4, 2)) -
 
 def warp(image: np.ndarray, matrix: np.ndarray, out_size: int) -> np.ndarray:
     """The crop: one bilinear `cv2.warpAffine`, zero outside the image."""
-    linear, offset = matrix[:, :2], matrix[:, 2]
-    # Continuous u = A X + t; with pixel centres at i + 0.5 on both sides the offset becomes A 0.5 + t - 0.5.
-    cv_matrix = np.concatenate([linear, (linear @ np.array([0.5, 0.5]) + offset - 0.5)[:, None]], axis=1)
-    return cv2.warpAffine(image, cv_matrix, (out_size, out_size), flags=cv2.INTER_LINEAR,
+    return _warp(image, _terms(matrix), out_size)
+
+
+def _warp(image: np.ndarray, terms: Affine, out_size: int) -> np.ndarray:
+    """`warp` of the affine `terms` (continuous u = A X + t, `_pixel_centre_form` for OpenCV)."""
+    return cv2.warpAffine(image, _pixel_centre_form(terms), (out_size, out_size), flags=cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
 
@@ -251,7 +309,7 @@ def source_region(windows: Sequence[CropWindow], reduce: int = 1) -> tuple[int, 
             x1, y1 = (int(v) for v in window.origin())
             boxes.append((x1, y1, x1 + int(window.side), y1 + int(window.side)))
             continue
-        (a, b, tx), (d, e, ty) = window.matrix(reduce).tolist()
+        a, b, tx, d, e, ty = window.terms(reduce)
         det = a * e - b * d  # in scalars, as `_affine`: numpy's inverse of a 2x2 took ~0.13 ms a call
         xs, ys = [], []
         for u in (0.0, window.out_size):
@@ -280,25 +338,36 @@ def cut(image: np.ndarray, window: CropWindow, reduce: int = 1, origin: tuple[in
     The crop is the whole frame's as long as the region holds `source_region([window], reduce)`.
     """
     if window.convention != "ostrack" or reduce != 1:
-        matrix = window.matrix(reduce)
+        terms = window.terms(reduce)
         if origin != (0, 0):  # u = A (X' + origin) + t for region coordinates X'
-            matrix[:, 2] += matrix[:, :2] @ np.asarray(origin, dtype=np.float64)
+            terms = _shifted(terms, origin)
         if not image.size:  # the window misses the frame: every sample is padding
             crop = np.zeros((window.out_size, window.out_size, *image.shape[2:]), dtype=image.dtype)
         else:
-            crop = warp(image, matrix, window.out_size)
+            crop = _warp(image, terms, window.out_size)
         if window.convention != "ostrack":
             return crop
     else:
         x1, y1 = window.origin()
         crop = ostrack_cut(image, int(x1), int(y1), int(window.side), window.out_size, origin=origin,
                            frame_size=frame_size)
-    turn = window.turn()
+    turn = window.turn_terms()
     if turn is None:
         return crop
     if window.angle == 0.0:
         return cv2.flip(crop, 1)  # a mirror alone: exact, no resampling
-    return warp(crop, turn, window.out_size)
+    return _warp(crop, turn, window.out_size)
+
+
+def _shifted(terms: Affine, origin: tuple[int, int]) -> Affine:
+    """`terms` with its offset moved by A origin: the same map read from a region whose top-left is `origin`."""
+    a, b, tx, d, e, ty = terms
+    ox, oy = origin
+    if _diagonal(terms):
+        return a, b, tx + (a * ox + b * oy), d, e, ty + (d * ox + e * oy)
+    matrix = _array(terms)
+    matrix[:, 2] += matrix[:, :2] @ np.asarray(origin, dtype=np.float64)
+    return _terms(matrix)
 
 
 def cut_mask(window: CropWindow, image_hw: tuple[int, int], reduce: int = 1) -> np.ndarray:
@@ -307,16 +376,13 @@ def cut_mask(window: CropWindow, image_hw: tuple[int, int], reduce: int = 1) -> 
     height, width = image_hw
     if window.convention == "ostrack" and reduce == 1:
         height, width = height - 1, width - 1
-    mask = padding_mask(window.matrix(reduce), (height, width), window.out_size)
-    turn = window.turn()
-    if turn is None:
+    turn = window.turn_terms()
+    mirrored = turn is not None and window.angle == 0.0  # a mirror alone: the columns reversed
+    mask = _padding_mask(window.terms(reduce), (height, width), window.out_size, mirrored)
+    if turn is None or mirrored:
         return mask
-    if window.angle == 0.0:
-        return np.ascontiguousarray(mask[:, ::-1])
     # Pixel-centre form of `turn` (as in `warp`); outside the unturned crop is padding too.
-    linear, offset = turn[:, :2], turn[:, 2]
-    cv_matrix = np.concatenate([linear, (linear @ np.array([0.5, 0.5]) + offset - 0.5)[:, None]], axis=1)
-    turned = cv2.warpAffine(mask.astype(np.uint8), cv_matrix, (window.out_size, window.out_size),
+    turned = cv2.warpAffine(mask.astype(np.uint8), _pixel_centre_form(turn), (window.out_size, window.out_size),
                             flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=1)
     return turned.astype(bool)
 
@@ -327,7 +393,25 @@ def transform_box(box: np.ndarray, matrix: np.ndarray, rotated_box: str = "ellip
     "ellipse": bounding box of the mapped inscribed ellipse; "corners": of the four mapped corners. Both are
     exact for flips and scaling; they differ only under rotation.
     """
-    x, y, w, h = (float(v) for v in box)
+    return _transform_box(box, _terms(matrix), rotated_box)
+
+
+def _transform_box(box: Sequence[float], terms: Affine, rotated_box: str) -> np.ndarray:
+    """`transform_box` under the affine `terms`: in Python floats where it is `_diagonal`, else in numpy."""
+    x, y, w, h = map(float, box.tolist() if isinstance(box, np.ndarray) else box)
+    if _diagonal(terms):  # squares as products (numpy's `linear**2` is `np.square`), not `**` (libm's pow)
+        a, b, tx, d, e, ty = terms
+        cx, cy = x + 0.5 * w, y + 0.5 * h
+        centre = (a * cx + b * cy + tx, d * cx + e * cy + ty)
+        half_w, half_h = 0.5 * w, 0.5 * h
+        if rotated_box == "ellipse":
+            ww, hh = half_w * half_w, half_h * half_h
+            extent = (math.sqrt(a * a * ww + b * b * hh), math.sqrt(d * d * ww + e * e * hh))
+        else:
+            extent = (abs(a) * half_w + abs(b) * half_h, abs(d) * half_w + abs(e) * half_h)
+        return np.array([centre[0] - extent[0], centre[1] - extent[1], 2 * extent[0], 2 * extent[1]],
+                        dtype=np.float32)
+    matrix = _array(terms)
     linear, offset = matrix[:, :2], matrix[:, 2]
     centre = linear @ np.array([x + 0.5 * w, y + 0.5 * h]) + offset
     half = np.array([0.5 * w, 0.5 * h])
@@ -340,20 +424,36 @@ def transform_box(box: np.ndarray, matrix: np.ndarray, rotated_box: str = "ellip
 
 def padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -> np.ndarray:
     """(out_size, out_size) bool, True where a crop pixel's centre falls outside the source image (padding)."""
-    linear, offset = matrix[:, :2], matrix[:, 2]
+    return _padding_mask(_terms(matrix), image_hw, out_size)
+
+
+@cache
+def _centres(out_size: int) -> np.ndarray:
+    """The crop's pixel centres along an axis, 0.5 .. out_size - 0.5 (read-only, one per crop size)."""
     centres = np.arange(out_size, dtype=np.float64) + 0.5
+    centres.flags.writeable = False
+    return centres
+
+
+def _padding_mask(terms: Affine, image_hw: tuple[int, int], out_size: int, mirrored: bool = False) -> np.ndarray:
+    """`padding_mask` of the affine `terms`, its columns reversed if `mirrored`."""
+    a, b, tx, d, e, ty = terms
+    centres = _centres(out_size)
     height, width = image_hw
-    if linear[0, 1] == 0 and linear[1, 0] == 0:  # no rotation: outside columns | outside rows, no 2x2 inverse
-        xs = (centres - offset[0]) / linear[0, 0]
-        ys = (centres - offset[1]) / linear[1, 1]
-        return np.logical_or.outer((ys < 0) | (ys >= height), (xs < 0) | (xs >= width))
+    if b == 0 and d == 0:  # no rotation: outside columns | outside rows, no 2x2 inverse
+        xs = (centres - tx) / a
+        ys = (centres - ty) / e
+        columns = (xs < 0) | (xs >= width)
+        return np.logical_or.outer((ys < 0) | (ys >= height), columns[::-1] if mirrored else columns)
+    matrix = _array(terms)
+    linear, offset = matrix[:, :2], matrix[:, 2]
     inverse = np.linalg.inv(linear)
     source_offset = -inverse @ offset
     mask = np.zeros((out_size, out_size), dtype=bool)
     for axis, limit in ((0, width), (1, height)):
         coord = inverse[axis, 0] * centres[None, :] + inverse[axis, 1] * centres[:, None] + source_offset[axis]
         mask |= (coord < 0) | (coord >= limit)
-    return mask
+    return np.ascontiguousarray(mask[:, ::-1]) if mirrored else mask
 
 
 __all__ = ["CropWindow", "crop_side", "cut", "cut_mask", "jittered_window", "ostrack_cut", "padding_mask", "reduction",
