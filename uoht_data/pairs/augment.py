@@ -33,6 +33,11 @@ class UohtDraw:
         order = ("grayscale", "hflip", "noise", "blur", "rotate")
         return [name for name in order if getattr(self, name)]
 
+    @property
+    def photometric(self) -> bool:
+        """Whether a photometric step (`Photometric.uoht_search`) runs on the crop."""
+        return self.grayscale or self.noise or self.blur
+
 
 @dataclass(frozen=True)
 class OstrackDraw:
@@ -61,23 +66,21 @@ class OstrackDraw:
 
 def draw_uoht(rng: np.random.Generator, config: PairConfig) -> UohtDraw:
     """Decide the five UOHT augmentations independently, each with the paper's probability."""
-    u = rng.random(5)
-    rotate = bool(u[4] < config.uoht_rotate)
+    u = rng.random(5).tolist()
+    rotate = u[4] < config.uoht_rotate
     angle = float(rng.uniform(*config.rotate_degrees)) if rotate else 0.0
-    return UohtDraw(grayscale=bool(u[0] < config.uoht_grayscale), hflip=bool(u[1] < config.uoht_hflip),
-                    noise=bool(u[2] < config.uoht_noise), blur=bool(u[3] < config.uoht_blur), rotate=rotate,
-                    angle=angle)
+    return UohtDraw(grayscale=u[0] < config.uoht_grayscale, hflip=u[1] < config.uoht_hflip,
+                    noise=u[2] < config.uoht_noise, blur=u[3] < config.uoht_blur, rotate=rotate, angle=angle)
 
 
 def draw_ostrack(rng: np.random.Generator, config: PairConfig) -> OstrackDraw:
     """Decide OSTrack's augmentations for a pair (brightness factor U(max(0, 1 - j), 1 + j) per crop)."""
-    u = rng.random(4)
+    u = rng.random(4).tolist()
     low, high = max(0.0, 1.0 - config.brightness_jitter), 1.0 + config.brightness_jitter
-    brightness = rng.uniform(low, high, size=2)
-    return OstrackDraw(grayscale=bool(u[0] < config.ostrack_grayscale), hflip=bool(u[1] < config.ostrack_joint_hflip),
-                       template_hflip=bool(u[2] < config.ostrack_crop_hflip),
-                       search_hflip=bool(u[3] < config.ostrack_crop_hflip),
-                       template_brightness=float(brightness[0]), search_brightness=float(brightness[1]))
+    template_brightness, search_brightness = rng.uniform(low, high, size=2).tolist()
+    return OstrackDraw(grayscale=u[0] < config.ostrack_grayscale, hflip=u[1] < config.ostrack_joint_hflip,
+                       template_hflip=u[2] < config.ostrack_crop_hflip, search_hflip=u[3] < config.ostrack_crop_hflip,
+                       template_brightness=template_brightness, search_brightness=search_brightness)
 
 
 class Photometric:

@@ -311,11 +311,10 @@ def source_region(windows: Sequence[CropWindow], reduce: int = 1) -> tuple[int, 
             continue
         a, b, tx, d, e, ty = window.terms(reduce)
         det = a * e - b * d  # in scalars, as `_affine`: numpy's inverse of a 2x2 took ~0.13 ms a call
-        xs, ys = [], []
-        for u in (0.0, window.out_size):
-            for v in (0.0, window.out_size):  # the crop's corners in decoded (1/reduce) continuous coordinates
-                xs.append((e * (u - tx) - b * (v - ty)) / det)
-                ys.append((a * (v - ty) - d * (u - tx)) / det)
+        # the crop's corners (u, v) in decoded (1/reduce) continuous coordinates, by way of u - tx and v - ty
+        us, vs = (0.0 - tx, window.out_size - tx), (0.0 - ty, window.out_size - ty)
+        xs = [(e * u - b * v) / det for u in us for v in vs]
+        ys = [(a * v - d * u) / det for u in us for v in vs]
         if not all(math.isfinite(c) for c in xs + ys):  # a window of NaN: the warp samples nothing of the frame
             continue
         # the last tap (+1), one pixel more (+1), exclusive (+1)
@@ -441,6 +440,12 @@ def _padding_mask(terms: Affine, image_hw: tuple[int, int], out_size: int, mirro
     centres = _centres(out_size)
     height, width = image_hw
     if b == 0 and d == 0:  # no rotation: outside columns | outside rows, no 2x2 inverse
+        # Each centre's source coordinate below, (c - t) / a rounded twice, is monotone in c: when the first and
+        # last centres' fall inside the image, every one does (most crops), and there is no padding.
+        first, last = 0.5, out_size - 0.5
+        if 0 <= (first - tx) / a < width and 0 <= (last - tx) / a < width \
+                and 0 <= (first - ty) / e < height and 0 <= (last - ty) / e < height:
+            return np.zeros((out_size, out_size), dtype=bool)
         xs = (centres - tx) / a
         ys = (centres - ty) / e
         columns = (xs < 0) | (xs >= width)

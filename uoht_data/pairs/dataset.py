@@ -26,10 +26,9 @@ ignored: `uoht_data.images`). They are data errors, never silently redrawn.
 
 from collections import Counter
 from collections.abc import Mapping, Sequence
-from dataclasses import replace
 from functools import cached_property
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import cv2
 import numpy as np
@@ -42,7 +41,7 @@ from uoht_data.jpeg_region import DecodedRegion, decode_region
 from uoht_data.manifest.load import Manifest
 from uoht_data.pairs.augment import OstrackDraw, Photometric, draw_ostrack, draw_uoht
 from uoht_data.pairs.config import PAIRINGS, PairConfig
-from uoht_data.pairs.crop import CropWindow, cut, cut_mask, jittered_window, reduction, source_region, transform_box
+from uoht_data.pairs.crop import CropWindow, cut, cut_mask, jittered_window, reduction, source_region
 from uoht_data.pairs.frame_ids import FrameIds, causal_ids, clip_ids, order_ids, trident_ids
 from uoht_data.pairs.normalise import BRIGHTNESS_KEYS, lookup_tables, normalisation_constants
 from uoht_data.pairs.target import centre_heatmap
@@ -183,31 +182,28 @@ class PairDataset(Dataset):
         if isinstance(frames, str):
             return frames
         templates, searches = frames
-        if pairing == "uoht":
+        if pairing == "uoht":  # the templates unturned; each search crop mirrored and turned by its own draw
             draws = [draw_uoht(rng, cfg) for _ in searches]
+            turns = ([(False, 0.0)] * len(templates), [(d.hflip, d.angle) for d in draws])
         else:
             joint = draw_ostrack(rng, cfg)
             crops = _ostrack_crops(rng, cfg, joint, len(templates), len(searches))
+            turns = ([(f, 0.0) for f in crops[0]], [(f, 0.0) for f in crops[2]])
         try:
             twins = [jittered_window(boxes[t], cfg.template_factor, cfg.template_size, cfg.template_scale_jitter,
-                                     cfg.template_center_jitter, rng, cfg.crop_convention) for t in templates]
+                                     cfg.template_center_jitter, rng, cfg.crop_convention, hflip, angle)
+                     for t, (hflip, angle) in zip(templates, turns[0], strict=True)]
             swins = [jittered_window(boxes[s], cfg.search_factor, cfg.search_size, cfg.search_scale_jitter,
-                                     cfg.search_center_jitter, rng, cfg.crop_convention) for s in searches]
+                                     cfg.search_center_jitter, rng, cfg.crop_convention, hflip, angle)
+                     for s, (hflip, angle) in zip(searches, turns[1], strict=True)]
         except PairError:  # a box whose crop side passes MAX_CROP_SIDE (or is not finite): counted, like an empty one
             return "crop_too_large"
         if any(w.side < 1 for w in twins + swins):
             return "crop_empty"
-        if pairing == "uoht":
-            swins = [replace(w, hflip=d.hflip, angle=d.angle) for w, d in zip(swins, draws, strict=True)]
-        else:
-            twins = [replace(w, hflip=f) for w, f in zip(twins, crops[0], strict=True)]
-            swins = [replace(w, hflip=f) for w, f in zip(swins, crops[2], strict=True)]
-        search_boxes = [transform_box(boxes[s], w.box_matrix(), cfg.rotated_box) / cfg.search_size
+        search_boxes = [w.crop_box(boxes[s], cfg.rotated_box) / cfg.search_size
                         for s, w in zip(searches, swins, strict=True)]
-        for box in search_boxes:
-            centre = box[:2] + 0.5 * box[2:]
-            if not ((centre >= 0) & (centre < 1)).all():
-                return "box_outside_crop"
+        if not all(_centre_inside(box) for box in search_boxes):
+            return "box_outside_crop"
         sharing: dict[int, list[CropWindow]] = {}  # windows per frame: one decode per frame and sample
         for frame, window in zip((*templates, *searches), twins + swins, strict=True):
             sharing.setdefault(frame, []).append(window)
@@ -221,19 +217,21 @@ class PairDataset(Dataset):
             search_cuts.append(self._cut(row, s, window, sharing[s], cache))
             if search_cuts[-1][1].all():
                 return "search_all_padding"
-        template_crops = [crop for crop, _ in template_cuts]
-        search_crops = [crop for crop, _ in search_cuts]
+        # Crops stay BGR (as cut) unless a photometric step runs on them: those take RGB, as albumentations does.
+        template_crops = [_Crop(crop, bgr=True) for crop, _ in template_cuts]
+        search_crops = [_Crop(crop, bgr=True) for crop, _ in search_cuts]
         if pairing == "uoht":
-            search_crops = [self.photometric.uoht_search(c, d, rng) for c, d in zip(search_crops, draws, strict=True)]
+            search_crops = [_Crop(self.photometric.uoht_search(c.rgb(), d, rng)) if d.photometric else c
+                            for c, d in zip(search_crops, draws, strict=True)]
             brightness = ([1.0] * len(templates), [1.0] * len(searches))
             names = [",".join(d.names()) for d in draws]
         else:
             if joint.grayscale:  # joint: every crop of the sample, templates first
-                template_crops = [Photometric.grayscale(c, rng) for c in template_crops]
-                search_crops = [Photometric.grayscale(c, rng) for c in search_crops]
+                template_crops = [_Crop(Photometric.grayscale(c.rgb(), rng)) for c in template_crops]
+                search_crops = [_Crop(Photometric.grayscale(c.rgb(), rng)) for c in search_crops]
             brightness = (crops[1], crops[3])
             names = [",".join(joint.names() if not cfg.stacked else _stacked_ostrack_names(joint, crops))]
-        template_boxes = [transform_box(boxes[t], w.box_matrix(), cfg.rotated_box) / cfg.template_size
+        template_boxes = [w.crop_box(boxes[t], cfg.rotated_box) / cfg.template_size
                           for t, w in zip(templates, twins, strict=True)]
         sample = {
             "template": [self._to_tensor(c, b) for c, b in zip(template_crops, brightness[0], strict=True)],
@@ -281,7 +279,7 @@ class PairDataset(Dataset):
 
     def _cut(self, row: int, frame: int, window: CropWindow, sharing: Sequence[CropWindow],
              cache: dict[tuple, DecodedRegion]) -> tuple[np.ndarray, np.ndarray]:
-        """RGB uint8 crop and padding mask of `window` on `frame`, decoded once at the reduction all of
+        """BGR uint8 crop and padding mask of `window` on `frame`, decoded once at the reduction all of
         `sharing` (the windows cut from this frame) allow; of a JPEG, only the region they read
         (`pairs.crop.source_region`, `jpeg_region.decode_region`): the same pixels as the whole frame's."""
         path = self.manifest.frame_path(row, frame)
@@ -294,7 +292,7 @@ class PairDataset(Dataset):
             decoded = cache[(frame, reduce, region)] = self._decode(row, frame, reduce, region, path)
         crop = cut(decoded.image, window, reduce, decoded.origin, decoded.frame_size)
         width, height = decoded.frame_size
-        return cv2.cvtColor(crop, cv2.COLOR_BGR2RGB), cut_mask(window, (height, width), reduce)
+        return crop, cut_mask(window, (height, width), reduce)
 
     def _decode(self, row: int, frame: int, reduce: int, region: tuple[int, int, int, int] | None,
                 path: Path) -> DecodedRegion:
@@ -330,23 +328,44 @@ class PairDataset(Dataset):
         columns = [self.manifest.column(name).astype(np.float64) for name in ("width", "height")]
         return np.nan_to_num(np.stack(columns, axis=1), nan=0.0)
 
-    def _to_tensor(self, crop: np.ndarray, brightness: float) -> torch.Tensor:
-        """(H, W, 3) RGB uint8 -> (3, H, W) float32: brightness factor (clamped at white, OSTrack), then mean/std
-        (`pairs.normalise`); with `output` "uint8" the (3, H, W) uint8 planes as cut (the factor travels beside).
+    def _to_tensor(self, crop: "_Crop", brightness: float) -> torch.Tensor:
+        """(H, W, 3) uint8 -> (3, H, W) float32 RGB: brightness factor (clamped at white, OSTrack), then mean/std
+        (`pairs.normalise`); with `output` "uint8" the (3, H, W) uint8 RGB planes as cut (the factor travels beside).
 
         All three float steps are one 256-entry lookup table per channel (`cv2.LUT`), each plane written straight
         into the (3, H, W) tensor: one pass over the crop and no HWC -> CHW copy (half the time of a 3-channel LUT
         and a transpose). uint8 planes are split straight into theirs too (`cv2.split` into views of the tensor).
+        A BGR crop's planes go to the channels in reverse: the same tensor as a BGR -> RGB conversion first, without
+        that pass over the crop.
         """
+        pixels = np.ascontiguousarray(crop.pixels)
         if self.config.output == "uint8":
-            planes = np.empty((3, *crop.shape[:2]), dtype=np.uint8)
-            cv2.split(np.ascontiguousarray(crop), list(planes))
+            planes = np.empty((3, *pixels.shape[:2]), dtype=np.uint8)
+            cv2.split(pixels, list(planes)[::-1] if crop.bgr else list(planes))
             return torch.from_numpy(planes)
         luts = lookup_tables(brightness, self._mean255, self._inv_std255)  # (3, 256), one row per channel
-        out = np.empty((3, *crop.shape[:2]), dtype=np.float32)
-        for channel, plane in enumerate(cv2.split(crop)):
+        out = np.empty((3, *pixels.shape[:2]), dtype=np.float32)
+        for plane, channel in zip(cv2.split(pixels), (2, 1, 0) if crop.bgr else (0, 1, 2), strict=True):
             cv2.LUT(plane, luts[channel], dst=out[channel])
         return torch.from_numpy(out)
+
+
+class _Crop(NamedTuple):
+    """A cut crop's (H, W, 3) uint8 pixels and their channel order: BGR as cut, RGB once a photometric step ran."""
+
+    pixels: np.ndarray
+    bgr: bool = False
+
+    def rgb(self) -> np.ndarray:
+        """The pixels in RGB order (what albumentations and `Photometric` take)."""
+        return cv2.cvtColor(self.pixels, cv2.COLOR_BGR2RGB) if self.bgr else self.pixels
+
+
+def _centre_inside(box: np.ndarray) -> bool:
+    """Whether the centre x + w / 2, y + h / 2 of a float32 box (x, y, w, h normalised to the crop) lies in [0, 1),
+    added in float32 as numpy adds the box's halves (a sum rounded once to float32 from double is float32's own)."""
+    x, y, w, h = box.tolist()
+    return 0 <= np.float32(x + 0.5 * w) < 1 and 0 <= np.float32(y + 0.5 * h) < 1
 
 
 def causal_frames(shown: np.ndarray, num_frames: int, max_gap: int, gap_increase: int,

@@ -34,6 +34,11 @@ def centre_heatmap(box_xywh_normalised: np.ndarray | Tensor, feat_sz: int = 16) 
     as_torch = isinstance(box_xywh_normalised, Tensor)
     boxes = box_xywh_normalised.detach().cpu().numpy() if as_torch else np.asarray(box_xywh_normalised)
     single = boxes.ndim == 1
+    if single and not as_torch and boxes.shape == (4,):  # a sample's one box, in Python floats (the same doubles)
+        heat = np.zeros((feat_sz, feat_sz), dtype=np.float32)
+        x, y, w, h = (v * feat_sz for v in boxes.astype(np.float64).tolist())
+        _draw_gaussian(heat, int(round(x + w / 2)), int(round(y + h / 2)), max(int(gaussian_radius(w, h)), 0))
+        return heat
     boxes = np.atleast_2d(boxes).astype(np.float64) * feat_sz
     maps = np.zeros((len(boxes), feat_sz, feat_sz), dtype=np.float32)
     for heat, (x, y, w, h) in zip(maps, boxes, strict=True):
