@@ -31,6 +31,9 @@ whether the pixels are OpenCV's): OpenCV whole (today), simplejpeg whole (when i
 lossless MCU-aligned crop (TurboJPEG's transform, one iMCU of margin) then a scaled decode, and TurboJPEG's
 cropping region (`decode_region`).
 
+`--profile KIND` (video, coco or ruod) profiles "trainer exact" on that kind's pairs instead (`cProfile`, the 30
+functions of most time of their own, after a pass that warms the caches): where a pair's time goes outside the decode.
+
 `--multi` measures multi-frame samples instead: `PairDataset` ("exact") with 2 templates and 3 search frames
 (causal) against 1 + 1, on the same rows and seeds, and states the cost of each crop beyond the first two (five
 crops against two). Frames shared by a sample's crops are decoded once (a detection image once for all five).
@@ -306,6 +309,7 @@ def main() -> None:
     parser.add_argument("--clock", choices=sorted(CLOCKS), default="cpu")
     parser.add_argument("--multi", action="store_true", help="k = 2, m = 3 samples against k = m = 1")
     parser.add_argument("--decoders", action="store_true", help="the JPEG decoders on the pairs' regions")
+    parser.add_argument("--profile", choices=("video", "coco", "ruod"), help="profile trainer exact on one kind")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -322,6 +326,10 @@ def main() -> None:
             decoder_table(manifest, mix, args.repeats)
             return
         store = FrameStore.open(pack_store(manifest.root, Path(tmp) / "store").out, manifest)
+        if args.profile:
+            trainer = PairDataset(manifest, PairConfig(crop_convention="exact", output="uint8"), store=store)
+            profile(uoht_runner(trainer), plans[args.profile], args.repeats)
+            return
         clock = CLOCKS[args.clock]
         conventions = ("exact", "ostrack")
         datasets: dict[str, PairDataset] = {}
@@ -367,6 +375,23 @@ def main() -> None:
               f"identical to the baseline's: {ostrack.identical and ostrack.labels}, store's to the files': "
               f"{same.identical and same.labels}")
         print(f"after the run: {load_average()}")
+
+
+def profile(method: Callable[[Pair, np.random.Generator], None], pairs: list[Pair], repeats: int) -> None:
+    """`cProfile` of `repeats` passes of `method` over `pairs` (after one unprofiled pass), by time of its own."""
+    import cProfile  # noqa: PLC0415 - only this option profiles
+    import pstats  # noqa: PLC0415
+
+    rng = np.random.default_rng(0)
+    for pair in pairs:
+        method(pair, rng)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    for _ in range(repeats):
+        for pair in pairs:
+            method(pair, rng)
+    profiler.disable()
+    pstats.Stats(profiler).sort_stats("tottime").print_stats(30)
 
 
 def decoder_table(manifest: Manifest, pairs: list[Pair], repeats: int) -> None:
