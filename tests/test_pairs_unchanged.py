@@ -23,11 +23,14 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from uoht_data.layouts import write_coco_dataset, write_lasot_sequence
 from uoht_data.manifest.build import build_manifest
 from uoht_data.manifest.load import Manifest, load_manifest
 from uoht_data.pairs.config import PairConfig
+from uoht_data.pairs.crop import CropWindow, padding_mask, transform_box
 from uoht_data.pairs.dataset import PairDataset
 from uoht_data.sampling import SampleItem
 from uoht_data.spec import parse_spec
@@ -242,6 +245,51 @@ def test_the_fixture_reaches_every_path(fixture: tuple[Path, Manifest]) -> None:
     assert {f"padding {name}" for name in ("exact-uoht-many files", "ostrack-uoht-many-corners files")} <= seen
     suffixes = {manifest.frame_path(row, 0).suffix for row in range(len(manifest))}
     assert suffixes == {".jpg", ".png"}
+
+
+def _numpy_transform_box(box: np.ndarray, matrix: np.ndarray, rotated_box: str) -> np.ndarray:
+    """`transform_box` as it was, all in numpy (the reference of the scalar one)."""
+    x, y, w, h = (float(v) for v in box)
+    linear, offset = matrix[:, :2], matrix[:, 2]
+    centre = linear @ np.array([x + 0.5 * w, y + 0.5 * h]) + offset
+    half = np.array([0.5 * w, 0.5 * h])
+    extent = np.sqrt((linear**2) @ (half**2)) if rotated_box == "ellipse" else np.abs(linear) @ half
+    return np.array([*(centre - extent), *(2 * extent)], dtype=np.float32)
+
+
+def _numpy_padding_mask(matrix: np.ndarray, image_hw: tuple[int, int], out_size: int) -> np.ndarray:
+    """`padding_mask` of an unturned matrix as it was: every crop pixel centre mapped back, in numpy."""
+    centres = np.arange(out_size, dtype=np.float64) + 0.5
+    xs = (centres - matrix[0, 2]) / matrix[0, 0]
+    ys = (centres - matrix[1, 2]) / matrix[1, 1]
+    return np.logical_or.outer((ys < 0) | (ys >= image_hw[0]), (xs < 0) | (xs >= image_hw[1]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(cx=st.floats(-300, 900), cy=st.floats(-300, 900), side=st.integers(1, 3000), out=st.sampled_from([16, 128, 256]),
+       hflip=st.booleans(), angle=st.sampled_from([0.0, 0.0, 3.7, 10.0]), ostrack=st.booleans(),
+       box=st.tuples(st.floats(-300, 900), st.floats(-300, 900), st.floats(0.01, 900), st.floats(0.01, 900)),
+       rotated_box=st.sampled_from(["ellipse", "corners"]))
+def test_the_scalar_box_label_is_numpys_bit_for_bit(cx, cy, side, out, hflip, angle, ostrack, box, rotated_box):
+    """The label in Python floats (`CropWindow.crop_box`, `transform_box`) equals the numpy arithmetic it replaced,
+    for unturned windows (scalars) and turned ones (numpy kept), under both conventions."""
+    window = CropWindow(cx, cy, side, out, hflip, angle, "ostrack" if ostrack else "exact")
+    box32 = np.array(box, dtype=np.float32)
+    expected = _numpy_transform_box(box32, window.box_matrix(), rotated_box)
+    for got in (window.crop_box(box32, rotated_box), transform_box(box32, window.box_matrix(), rotated_box)):
+        assert got.dtype == np.float32 and got.tobytes() == expected.tobytes()
+
+
+@settings(max_examples=400, deadline=None)
+@given(fx=st.floats(0.3, 0.7), fy=st.floats(0.3, 0.7), fit=st.floats(0.8, 1.2), out=st.sampled_from([16, 128]),
+       hflip=st.booleans(), reduce=st.sampled_from([1, 2, 4]), height=st.integers(1, 300), width=st.integers(1, 300))
+def test_a_mask_without_padding_is_what_the_per_pixel_arithmetic_gives(fx, fy, fit, out, hflip, reduce, height,
+                                                                       width):
+    """The shortcut for crops inside the image (first and last pixel centres inside: all-False) gives the mask the
+    per-pixel arithmetic gives, for windows about the size of the (decoded) image: inside, just inside, across."""
+    side = max(1, round(fit * reduce * min(height, width)))
+    matrix = CropWindow(fx * reduce * width, fy * reduce * height, side, out, hflip).matrix(reduce)
+    assert np.array_equal(padding_mask(matrix, (height, width), out), _numpy_padding_mask(matrix, (height, width), out))
 
 
 if __name__ == "__main__":
