@@ -177,7 +177,8 @@ class PairDataset(Dataset):
         m = self.manifest
         source = m.column("source")[row]
         pairing = self.pairing[source]
-        boxes = m.boxes(row) if self.store is None else m.boxes(row) * self.store.scale(row)  # on the stored frames
+        scale = 1.0 if self.store is None else self.store.scale(row)  # the boxes on the stored frames
+        boxes = m.boxes(row) if scale == 1.0 else m.boxes(row) * scale
         frames = self._frames(pairing, m.visible(row), rng)
         if isinstance(frames, str):
             return frames
@@ -207,14 +208,15 @@ class PairDataset(Dataset):
         sharing: dict[int, list[CropWindow]] = {}  # windows per frame: one decode per frame and sample
         for frame, window in zip((*templates, *searches), twins + swins, strict=True):
             sharing.setdefault(frame, []).append(window)
+        decoded: dict[int, tuple[int, DecodedRegion]] = {}  # frame -> (reduction, decode), on its first crop
         template_cuts = []
         for t, window in zip(templates, twins, strict=True):
-            template_cuts.append(self._cut(row, t, window, sharing[t], cache))
+            template_cuts.append(self._cut(row, t, window, sharing[t], cache, decoded))
             if template_cuts[-1][1].all():
                 return "template_all_padding"
         search_cuts = []
         for s, window in zip(searches, swins, strict=True):
-            search_cuts.append(self._cut(row, s, window, sharing[s], cache))
+            search_cuts.append(self._cut(row, s, window, sharing[s], cache, decoded))
             if search_cuts[-1][1].all():
                 return "search_all_padding"
         # Crops stay BGR (as cut) unless a photometric step runs on them: those take RGB, as albumentations does.
@@ -278,10 +280,22 @@ class PairDataset(Dataset):
         return draw(shown, len(visible), k, n, gap, cfg.gap_increase, rng)
 
     def _cut(self, row: int, frame: int, window: CropWindow, sharing: Sequence[CropWindow],
-             cache: dict[tuple, DecodedRegion]) -> tuple[np.ndarray, np.ndarray]:
-        """BGR uint8 crop and padding mask of `window` on `frame`, decoded once at the reduction all of
-        `sharing` (the windows cut from this frame) allow; of a JPEG, only the region they read
-        (`pairs.crop.source_region`, `jpeg_region.decode_region`): the same pixels as the whole frame's."""
+             cache: dict[tuple, DecodedRegion], decoded: dict[int, tuple[int, DecodedRegion]]
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """BGR uint8 crop and padding mask of `window` on `frame`, from `frame`'s one decode for this draw (made by
+        `_decoded` for the first of `sharing`, the windows cut from this frame, and kept in `decoded`)."""
+        if frame not in decoded:
+            decoded[frame] = self._decoded(row, frame, sharing, cache)
+        reduce, region = decoded[frame]
+        crop = cut(region.image, window, reduce, region.origin, region.frame_size)
+        width, height = region.frame_size
+        return crop, cut_mask(window, (height, width), reduce)
+
+    def _decoded(self, row: int, frame: int, sharing: Sequence[CropWindow],
+                 cache: dict[tuple, DecodedRegion]) -> tuple[int, DecodedRegion]:
+        """(reduction, decode) of `frame` at the reduction all of `sharing` allow; of a JPEG, only the region they
+        read (`pairs.crop.source_region`, `jpeg_region.decode_region`): the same pixels as the whole frame's.
+        `cache` keeps the decodes of a sample's earlier draws."""
         path = self.manifest.frame_path(row, frame)
         # a store holds a video's frames as JPEGs (`uoht pack`); `decode_region` decodes any other bytes whole
         jpeg = path.suffix in _JPEG_SUFFIXES or (self.store is not None and video_frame(path) is not None)
@@ -290,9 +304,7 @@ class PairDataset(Dataset):
         decoded = cache.get((frame, reduce, region))
         if decoded is None:
             decoded = cache[(frame, reduce, region)] = self._decode(row, frame, reduce, region, path)
-        crop = cut(decoded.image, window, reduce, decoded.origin, decoded.frame_size)
-        width, height = decoded.frame_size
-        return crop, cut_mask(window, (height, width), reduce)
+        return reduce, decoded
 
     def _decode(self, row: int, frame: int, reduce: int, region: tuple[int, int, int, int] | None,
                 path: Path) -> DecodedRegion:
