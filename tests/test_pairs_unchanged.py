@@ -185,8 +185,20 @@ def golden_digests(base: Path, manifest: Manifest) -> dict:
 
 def _versions() -> dict[str, str]:
     """What the digests depend on besides uoht's code (not the region decoder: TurboJPEG's and OpenCV's whole
-    decode, sliced, gave the same digests)."""
-    return {"opencv": cv2.__version__, "numpy": np.__version__, "albumentations": albumentations.__version__}
+    decode, sliced, gave the same digests): the libraries' versions, and the BLAS kernel numpy's 2 x 2 products run
+    on, which the build picks per CPU (turned crop windows use them; kernels that fuse multiply-adds round
+    differently): `_blas_probe`."""
+    return {"opencv": cv2.__version__, "numpy": np.__version__, "albumentations": albumentations.__version__,
+            "blas_probe": _blas_probe()}
+
+
+def _blas_probe() -> str:
+    """A digest of 2 x 2 matrix-vector and matrix-matrix products of fixed random doubles, the shapes turned
+    windows multiply: equal on machines whose kernels round those products alike."""
+    rng = np.random.default_rng(0)
+    products = [m @ v for m, v in zip(rng.normal(size=(64, 2, 2)), rng.normal(size=(64, 2)), strict=True)]
+    products += [a @ b for a, b in zip(rng.normal(size=(64, 2, 2)), rng.normal(size=(64, 2, 2)), strict=True)]
+    return hashlib.sha256(b"".join(p.tobytes() for p in products)).hexdigest()[:16]
 
 
 @pytest.fixture(scope="module")
