@@ -1,6 +1,8 @@
 """The packed frame store: every frame of the six fixture sources (and a WebUOT-1M clip) round-trips byte for byte
-under every engine, `--max-side` re-encodes and records the scale, and hostile names stay values."""
+under every engine, pixel for pixel with `--restarts` (JPEGs laid out for region decode), `--max-side` re-encodes
+and records the scale, and hostile names stay values."""
 
+import io
 import json
 import os
 import zlib
@@ -11,10 +13,14 @@ import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from PIL import Image
 from typer.testing import CliRunner
 
 from uoht_cli.app import app
 from uoht_data.errors import ImageError, StoreError
+from uoht_data.images import decode_image, decode_image_bytes
+from uoht_data.jpeg_region import turbojpeg
+from uoht_data.jpeg_restart import restart_layout
 from uoht_data.layouts import (
     write_coco_dataset,
     write_got10k_list,
@@ -109,6 +115,29 @@ def assert_round_trip(store: FrameStore, manifest: Manifest) -> None:
         assert store.scale(row) == 1.0
 
 
+def assert_same_pixels(store: FrameStore, manifest: Manifest) -> None:
+    """A `--restarts` store: every JPEG frame has restart intervals of at most 8 MCUs and decodes to its source's
+    pixels (a file's, or the clip frame's JPEG at quality 90 as a byte-copy store holds it); a PNG is its bytes."""
+    for row, frame in frames_of(manifest):
+        path = manifest.frame_path(row, frame)
+        got = store.frame_bytes(row, frame)
+        if manifest.column("source")[row] == "webuot":
+            video, index = str(path).rsplit("#", 1)
+            source = cv2.imencode(".jpg", read_video_frame(Path(video), int(index)), [cv2.IMWRITE_JPEG_QUALITY, 90])[1]
+        else:
+            source = np.fromfile(path, np.uint8)
+        if path.suffix == ".png":
+            assert bytes(got) == source.tobytes(), path
+            continue
+        layout_found = restart_layout(got)
+        assert layout_found is not None and layout_found.interval <= 8, path
+        np.testing.assert_array_equal(cv2.imdecode(got, cv2.IMREAD_UNCHANGED),
+                                      cv2.imdecode(source, cv2.IMREAD_UNCHANGED), err_msg=str(path))
+
+
+needs_turbojpeg = pytest.mark.skipif(turbojpeg() is None, reason="no TurboJPEG 3 library: with_restarts copies none")
+
+
 @pytest.fixture
 def manifest(tmp_path: Path) -> Manifest:
     return build(tmp_path, write_sources(tmp_path / "data"))
@@ -131,7 +160,88 @@ def test_every_frame_of_every_source_round_trips(tmp_path: Path, manifest: Manif
     assert (offsets % layout.ALIGN == 0).all()
 
 
-def test_ray_engine_packs_the_same_frames(tmp_path: Path, manifest: Manifest) -> None:
+@needs_turbojpeg
+def test_restarts_keep_every_frames_pixels_with_one_or_two_workers(tmp_path: Path, manifest: Manifest) -> None:
+    reports = {w: pack_store(manifest.root, tmp_path / f"store{w}", workers=w, restarts=True) for w in (1, 2)}
+    for workers, report in reports.items():
+        # 34 JPEG files relaid, the 3 PNGs copied, the clip's 6 frames encoded (with restart markers by OpenCV)
+        assert (report.copied, report.relaid, report.encoded, report.refused) == (3, 34, 6, 0)
+        store = FrameStore.open(tmp_path / f"store{workers}", manifest)
+        assert store.restarts
+        assert store.info["options"]["restarts"] == {"interval": 8, "relaid": 34, "refused": 0}
+        copied = store.index.column("copied").to_pylist()
+        assert copied == [manifest.frame_path(r, f).suffix == ".png" for r, f in frames_of(manifest)]
+        assert_same_pixels(store, manifest)
+    one, two = (FrameStore.open(tmp_path / f"store{w}", manifest) for w in (1, 2))
+    assert all(bytes(one.frame_bytes(r, f)) == bytes(two.frame_bytes(r, f)) for r, f in frames_of(manifest))
+    assert not FrameStore.open(pack_store(manifest.root, tmp_path / "plain").out, manifest).restarts
+
+
+@needs_turbojpeg
+def test_restarts_copy_a_file_that_already_has_them_and_mark_re_encoded_frames(tmp_path: Path) -> None:
+    root = tmp_path / "data"
+    boxes = np.tile(np.array([[4, 5, 20, 16]], float), (2, 1))
+    write_lasot_sequence(root / "lasot", "fish-1", boxes, images=[_pixels(1, (48, 64)), _pixels(2, (48, 64))])
+    write_lasot_sequence(root / "lasot", "fish-2", boxes, images=[_pixels(3, (96, 128)), _pixels(4, (96, 128))])
+    marked = cv2.imencode(".jpg", _pixels(5, (48, 64)), [cv2.IMWRITE_JPEG_RST_INTERVAL, 4])[1]
+    marked.tofile(root / "lasot" / "fish" / "fish-1" / "img" / "00000001.jpg")
+    manifest = build(tmp_path, [{"kind": "lasot", "name": "lasot", "root": str(root / "lasot"), "split": "all"}])
+    report = pack_store(manifest.root, tmp_path / "store", max_side=64, restarts=True)
+    assert (report.copied, report.relaid, report.encoded, report.refused) == (1, 1, 2, 0)
+    store = FrameStore.open(tmp_path / "store", manifest)
+    assert bytes(store.frame_bytes(0, 0)) == marked.tobytes()  # already laid out for region decode: as it is
+    assert restart_layout(store.frame_bytes(0, 1)) is not None
+    for frame in (0, 1):  # re-encoded at --max-side: markers written by OpenCV's encoder, the plain encode's pixels
+        resized = store.frame_bytes(1, frame)
+        assert restart_layout(resized) is not None and store.frame_size(1, frame) == (64, 48)
+        small = cv2.resize(cv2.imread(str(manifest.frame_path(1, frame))), (64, 48), interpolation=cv2.INTER_AREA)
+        plain = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 90])[1]
+        np.testing.assert_array_equal(cv2.imdecode(resized, cv2.IMREAD_COLOR), cv2.imdecode(plain, cv2.IMREAD_COLOR))
+
+
+def _refused_jpegs() -> list[bytes]:
+    """JPEGs `with_restarts` refuses: CMYK, progressive with its last scans missing (EOI present), cut short."""
+    image = cv2.GaussianBlur(_pixels(7), (5, 5), 0)
+    out = io.BytesIO()
+    Image.fromarray(image).convert("CMYK").save(out, "JPEG", quality=88)
+    progressive = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_PROGRESSIVE, 1])[1].tobytes()
+    second_scan = progressive.find(b"\xff\xda", progressive.find(b"\xff\xda") + 2)
+    whole = cv2.imencode(".jpg", image)[1].tobytes()
+    return [out.getvalue(), progressive[:second_scan] + b"\xff\xd9", whole[: len(whole) * 2 // 3]]
+
+
+@needs_turbojpeg
+def test_restarts_copy_the_files_they_refuse_as_they_are_and_they_read_as_from_disk(tmp_path: Path) -> None:
+    root = tmp_path / "data"
+    boxes = np.tile(np.array([[4, 5, 20, 16]], float), (4, 1))
+    write_lasot_sequence(root / "lasot", "fish-1", boxes, images=[_pixels(k) for k in range(4)])
+    folder = root / "lasot" / "fish" / "fish-1" / "img"
+    hostile = _refused_jpegs()
+    for k, data in enumerate(hostile):
+        (folder / f"{k + 1:08d}.jpg").write_bytes(data)
+    manifest = build(tmp_path, [{"kind": "lasot", "name": "lasot", "root": str(root / "lasot"), "split": "all"}])
+    report = pack_store(manifest.root, tmp_path / "store", restarts=True)
+    assert (report.copied, report.relaid, report.refused) == (3, 1, 3)
+    store = FrameStore.open(tmp_path / "store", manifest)
+    assert store.info["options"]["restarts"]["refused"] == 3
+    for frame, data in enumerate(hostile):
+        got = store.frame_bytes(0, frame)
+        assert bytes(got) == data
+        path = manifest.frame_path(0, frame)
+        try:
+            expected = decode_image(path)
+        except ImageError as exc:  # the truncated file: the same error, naming the same file
+            assert frame == 2
+            with pytest.raises(ImageError, match="truncated or corrupt") as caught:
+                decode_image_bytes(got, path)
+            assert str(caught.value) == str(exc)
+        else:
+            assert frame < 2
+            np.testing.assert_array_equal(decode_image_bytes(got, path), expected)
+
+
+@pytest.mark.parametrize("restarts", [False, True])
+def test_ray_engine_packs_the_same_frames(tmp_path: Path, manifest: Manifest, restarts: bool) -> None:
     ray = pytest.importorskip("ray")
     from uoht_data.manifest.ray_engine import local_temp_dir
 
@@ -139,15 +249,15 @@ def test_ray_engine_packs_the_same_frames(tmp_path: Path, manifest: Manifest) ->
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
              **({"_temp_dir": temp} if temp else {}))
     try:
-        report = pack_store(manifest.root, tmp_path / "ray", workers=2, engine="ray")
+        report = pack_store(manifest.root, tmp_path / "ray", workers=2, engine="ray", restarts=restarts)
     finally:
         ray.shutdown()
-    local = pack_store(manifest.root, tmp_path / "local", workers=2)
-    assert report.frames == local.frames and report.shards == local.shards
+    local = pack_store(manifest.root, tmp_path / "local", workers=2, restarts=restarts)
+    assert report.frames == local.frames and report.shards == local.shards and report.relaid == local.relaid
     for n in range(report.shards):
         name = layout.shard_name(n)
         assert (tmp_path / "ray" / name).read_bytes() == (tmp_path / "local" / name).read_bytes()
-    assert_round_trip(FrameStore.open(tmp_path / "ray", manifest), manifest)
+    (assert_same_pixels if restarts else assert_round_trip)(FrameStore.open(tmp_path / "ray", manifest), manifest)
 
 
 def test_max_side_re_encodes_larger_frames_and_records_the_scale(tmp_path: Path) -> None:
@@ -176,7 +286,7 @@ def test_max_side_re_encodes_larger_frames_and_records_the_scale(tmp_path: Path)
     assert store.scale(small) == 1.0
     assert bytes(store.frame_bytes(small, 0)) == manifest.frame_path(small, 0).read_bytes()
     info = json.loads((tmp_path / "store" / "store.json").read_text())
-    assert info["options"] == {"max_side": 64, "quality": 80}
+    assert info["options"] == {"max_side": 64, "quality": 80, "restarts": None}
 
 
 def test_hostile_names_non_utf8_roots_and_out(tmp_path: Path) -> None:
@@ -213,6 +323,16 @@ def test_cli_pack_prints_counts_and_size(tmp_path: Path, manifest: Manifest) -> 
     assert "43 frames (37 copied, 6 encoded) in 2 shards" in done.output
     assert f"wrote {tmp_path / 'store'}" in done.output
     assert_round_trip(FrameStore.open(tmp_path / "store", manifest), manifest)
+
+
+@needs_turbojpeg
+def test_cli_pack_restarts_prints_what_it_relaid_and_refused(tmp_path: Path, manifest: Manifest) -> None:
+    done = CliRunner().invoke(app, ["pack", str(manifest.root), "--out", str(tmp_path / "store"), "--restarts"])
+    assert done.exit_code == 0, done.output
+    text = " ".join(done.output.split())
+    assert "43 frames (3 copied, 34 relaid with restart markers, 6 encoded) in 1 shards" in text
+    assert "restart markers refused by 0 JPEG frames (stored without them)" in text
+    assert_same_pixels(FrameStore.open(tmp_path / "store", manifest), manifest)
 
 
 def test_cli_pack_submission_is_still_its_own_command(tmp_path: Path) -> None:

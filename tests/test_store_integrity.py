@@ -20,6 +20,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from uoht_cli.output import error_message
 from uoht_data.errors import StoreError
+from uoht_data.jpeg_region import turbojpeg
 from uoht_data.layouts import write_lasot_sequence
 from uoht_data.manifest.install import exchange, recover
 from uoht_data.manifest.load import Manifest, load_manifest
@@ -161,6 +162,24 @@ def test_a_bit_flip_is_an_error_naming_the_shard_and_the_frame(tmp_path: Path, m
         assert message.startswith(f"{shard}: frame 2 of lasot/fish-2: the frame's bytes fail their checksum")
         assert "\n" not in message
         assert bytes(opened.frame_bytes(1, 1)) == manifest.frame_path(1, 1).read_bytes()  # the others still read
+
+
+def test_a_bit_flip_in_a_restart_store_is_one_error_naming_the_shard_and_the_frame(tmp_path: Path,
+                                                                                     manifest: Manifest) -> None:
+    """The CRC-32 covers the bytes stored (the restart copy), not the source file's: a flip in a relaid frame is
+    found on read, and the other frames still read."""
+    out = tmp_path / "store"
+    assert pack_store(manifest.root, out, restarts=True).relaid > 0 or turbojpeg() is None
+    store = FrameStore.open(out, manifest)
+    before = bytes(store.frame_bytes(1, 1))
+    shard, offset, length = _where(store, 1, 2)
+    _flip(shard, offset + length // 2)
+    with pytest.raises(StoreError) as caught:
+        store.frame_bytes(1, 2)
+    line = error_message(caught.value)
+    assert line.startswith(f"{shard}: frame 2 of lasot/fish-2: the frame's bytes fail their checksum")
+    assert "\n" not in line
+    assert bytes(store.frame_bytes(1, 1)) == before
 
 
 def test_a_flipped_padding_byte_harms_no_frame(tmp_path: Path, manifest: Manifest) -> None:

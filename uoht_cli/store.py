@@ -25,11 +25,16 @@ def pack_command(
                                                  metavar="PX")] = None,
     quality: Annotated[int, typer.Option(min=1, max=100, help="JPEG quality of re-encoded frames and of frames "
                                                               "decoded from videos.")] = 90,
+    restarts: Annotated[bool, typer.Option("--restarts", help="Store every JPEG frame with a restart marker every 8 "
+                                                               "MCUs (a lossless copy: the same pixels, not the same "
+                                                               "bytes), so training decodes only a crop's region; "
+                                                               "recommended for uoht train. Files it cannot copy so "
+                                                               "are copied as they are.")] = False,
 ) -> None:
     """Pack every frame MANIFEST references into a frame store at OUT: shard files, index.parquet, store.json.
 
-    JPEG and PNG files are copied byte for byte (unless over --max-side); frames of .mp4 clips are encoded once
-    at --quality. The store records the manifest's fingerprint: a store of an earlier build is refused when
+    JPEG and PNG files are copied byte for byte (unless over --max-side or --restarts); frames of .mp4 clips are
+    encoded once at --quality. The store records the manifest's fingerprint: a store of an earlier build is refused when
     read. A missing or unreadable frame is one error line naming its file (exit 2), and nothing is written.
     """
     console = output()
@@ -42,11 +47,14 @@ def pack_command(
         with console.progress() as progress:
             task = progress.add_task("frames", total=None)
             report = pack_store(manifest, out, workers=workers, engine=engine, max_side=max_side, quality=quality,
-                                address=address, on_frames=lambda n: progress.advance(task, n))
+                                address=address, on_frames=lambda n: progress.advance(task, n), restarts=restarts)
     for what in report.recovered:
         console.info(what)
-    console.result(f"{report.frames:,} frames ({report.copied:,} copied, {report.encoded:,} encoded) in "
+    relaid = f"{report.relaid:,} relaid with restart markers, " if restarts else ""
+    console.result(f"{report.frames:,} frames ({report.copied:,} copied, {relaid}{report.encoded:,} encoded) in "
                    f"{report.shards:,} shards, {report.seconds:.1f} s")
+    if restarts:
+        console.result(f"restart markers refused by {report.refused:,} JPEG frames (stored without them)")
     if report.source_bytes:
         console.result(f"{report.bytes / 1e6:,.1f} MB, {report.bytes / report.source_bytes:.3f}x the "
                        f"{report.source_bytes / 1e6:,.1f} MB of the source files")

@@ -3,8 +3,9 @@
     STORE/shard-00000.bin ...   the frames' encoded bytes (complete JPEG / PNG files) concatenated, each frame
                                 starting at a multiple of `ALIGN` bytes (zero padding between frames)
     STORE/index.parquet         one row per frame of the manifest, in manifest row order then frame order (INDEX)
-    STORE/store.json            format marker and version, the manifest's fingerprint, the pack's options, each
-                                shard's size, the index's SHA-256, and its own checksum
+    STORE/store.json            format marker and version, the manifest's fingerprint, the pack's options (with
+                                "restarts": null, or the restart interval and the counts of frames relaid and
+                                refused), each shard's size, the index's SHA-256, and its own checksum
 
 Anyone opens it with pyarrow and a file slice (docs/training.md, "Packed frame store"). The shard names are the
 store's own (`shard_name`): no name from data ever becomes a file name here.
@@ -46,7 +47,9 @@ INDEX = pa.schema([
     ("width", pa.int32()),  # stored size (after --max-side)
     ("height", pa.int32()),
     ("scale", pa.float32()),  # stored size / source size: boxes of the manifest times this fit the stored frame
-    ("copied", pa.bool_()),  # the source file's bytes as they are (else decoded and encoded again)
+    # The source file's bytes as they are; else decoded and encoded again, or (store.json's options.restarts) the
+    # file's lossless restart copy: the same pixels, other bytes.
+    ("copied", pa.bool_()),
 ])
 
 

@@ -14,6 +14,14 @@ What a task does with a frame:
   reader multiplies the manifest's boxes by it;
 - a frame of a video (`clip.mp4#12`, `uoht_data.video`) is decoded in order, once per clip, and encoded as a JPEG
   at `quality` (capped at `max_side` too).
+
+With `restarts`, every JPEG frame is stored laid out for region decode (`uoht_data.jpeg_restart`): a JPEG file is
+replaced by its lossless restart copy (`jpeg_relayout.with_restarts`: the same coefficients, so the same pixels in
+every decoder, other bytes), unless it already has a restart marker every `RESTART_INTERVAL` MCUs or fewer (then it
+is copied); a JPEG encoded here is written with restart markers by OpenCV's encoder (its `IMWRITE_JPEG_RST_INTERVAL`
+at an interval that divides an MCU row; `with_restarts` of it where its layout is not the one region decode takes).
+A file `with_restarts` refuses (CMYK, 12-bit, broken, over `MAX_IMAGE_PIXELS`) is copied as it is. The index's
+`copied` column stays true only for frames whose bytes are the source file's.
 """
 
 import json
@@ -24,6 +32,7 @@ from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -36,6 +45,8 @@ from uoht_data._arrow import to_numpy
 from uoht_data._files import NotRegularFile, open_regular
 from uoht_data.errors import ImageError, StoreError, UohtError
 from uoht_data.images import IGNORE_ORIENTATION, checked_size
+from uoht_data.jpeg_relayout import with_restarts
+from uoht_data.jpeg_restart import restart_layout
 from uoht_data.locking import folder_lock
 from uoht_data.manifest import schema as manifest_schema
 from uoht_data.manifest.check import file_digest, map_file
@@ -50,6 +61,11 @@ from uoht_data.video import video_frame
 FRAMES_PER_SHARD = 16_384
 ENGINES = ("process", "local", "ray")  # "local" as `uoht build-manifest` names it: this machine's processes
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SIGNATURE = b"\xff\xd8\xff"
+# MCUs per restart interval with `restarts` (at most: the largest count that divides an MCU row), as
+# `with_restarts` makes them: a region's intervals then cover it with at most 7 MCUs of waste on each side.
+RESTART_INTERVAL = 8
+_OPENCV_MCU = 16  # OpenCV's encoder writes colour frames 4:2:0 (IMWRITE_JPEG_SAMPLING_FACTOR's default): 16x16 MCUs
 _PAD = bytes(layout.ALIGN)
 
 
@@ -66,6 +82,8 @@ class PackReport:
     encoded: int  # frames decoded and encoded again (--max-side, videos)
     seconds: float
     recovered: tuple[str, ...] = ()  # what was cleaned up after earlier, killed packs of `out`
+    relaid: int = 0  # with `restarts`: JPEG files stored as their lossless restart copy (same pixels, other bytes)
+    refused: int = 0  # with `restarts`: JPEG frames left without restart markers (`with_restarts` refused them)
 
 
 @dataclass(frozen=True)
@@ -88,12 +106,13 @@ class _Task:
     sequences: tuple[_Sequence, ...]
     max_side: int | None
     quality: int
+    restarts: bool
 
 
 def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engine: str = "process",
                max_side: int | None = None, quality: int = 90, address: str | None = None,
                use_exchange: bool = True, on_step: OnStep | None = None,
-               on_frames: Callable[[int], None] | None = None) -> PackReport:
+               on_frames: Callable[[int], None] | None = None, restarts: bool = False) -> PackReport:
     """Pack every frame of the manifest at `manifest_dir` into a store at `out`; see the module docstring.
 
     `out` is written aside and renamed into place (a second pack of `out` meanwhile is refused: `FolderBusy`); an
@@ -103,6 +122,8 @@ def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engi
     called after `planned`, each `shard N`, `written`, then the swap's steps (the crash tests kill there);
     `on_frames` with the frame count of each shard written (a progress bar). A frame file that is missing, not an
     image, or of another size than the manifest records is an `ImageError` naming it, and nothing is installed.
+    `restarts` stores every JPEG frame with restart markers (see the module docstring); store.json's options
+    record it with the counts of frames relaid, encoded with markers and refused.
     """
     started = time.perf_counter()
     if engine not in ENGINES:
@@ -127,7 +148,7 @@ def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engi
         try:
             with writing(given, "write the store", STORE):
                 make_build_folder(tmp)
-            tasks = _tasks(manifest, tmp, workers, max_side, quality)
+            tasks = _tasks(manifest, tmp, workers, max_side, quality, restarts)
             step("planned")
             results = []
             with _task_map(engine, workers, address) as mapped:
@@ -137,7 +158,7 @@ def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engi
                     if on_frames:
                         on_frames(len(result["length"]))
             with writing(given, "write the store", STORE):
-                info = _write_index_and_info(tmp, manifest, tasks, results, max_side, quality)
+                info = _write_index_and_info(tmp, manifest, tasks, results, max_side, quality, restarts)
             step("written")
             with writing(given, "replace the store", STORE):
                 install(tmp, out, use_exchange=use_exchange, on_step=step, kind=STORE)
@@ -145,10 +166,11 @@ def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engi
             if os.path.lexists(tmp):
                 remove_pack(tmp)
     size = info["bytes"] + info["index"]["size"] + (out / layout.INFO_FILE).stat().st_size
-    copied = int(sum(int(r["copied"].sum()) for r in results))
+    copied, relaid, refused = (int(sum(int(r[name].sum()) for r in results))
+                               for name in ("copied", "relaid", "refused"))
     return PackReport(out=out, frames=info["frames"], shards=len(tasks), bytes=size,
-                      source_bytes=info["source_bytes"], copied=copied, encoded=info["frames"] - copied,
-                      seconds=time.perf_counter() - started, recovered=recovered)
+                      source_bytes=info["source_bytes"], copied=copied, encoded=info["frames"] - copied - relaid,
+                      seconds=time.perf_counter() - started, recovered=recovered, relaid=relaid, refused=refused)
 
 
 def _output_folder(given: Path, manifest: Manifest) -> Path:
@@ -170,7 +192,8 @@ def _output_folder(given: Path, manifest: Manifest) -> Path:
     return out
 
 
-def _tasks(manifest: Manifest, folder: Path, workers: int, max_side: int | None, quality: int) -> list[_Task]:
+def _tasks(manifest: Manifest, folder: Path, workers: int, max_side: int | None, quality: int,
+           restarts: bool) -> list[_Task]:
     """The shards: runs of whole sequences in row order, about `FRAMES_PER_SHARD` frames each, at least `workers`
     of them (when there are as many sequences)."""
     counts = manifest.column("num_frames").astype(np.int64)
@@ -192,7 +215,7 @@ def _tasks(manifest: Manifest, folder: Path, workers: int, max_side: int | None,
         rows = np.flatnonzero(cut == number)
         if len(rows):
             tasks.append(_Task(str(folder / layout.shard_name(len(tasks))), tuple(sequences[r] for r in rows),
-                               max_side, quality))
+                               max_side, quality, restarts))
     return tasks
 
 
@@ -215,59 +238,88 @@ def _task_map(engine: str, workers: int, address: str | None) -> Iterator[Callab
 
 def _pack_shard(task: _Task) -> dict[str, np.ndarray | int]:
     """Write one shard file; its index columns (offset, length, crc32, width, height, scale, copied, in frame
-    order) and the bytes of the source files read (`source_bytes`)."""
+    order), which of its frames were relaid and refused restart markers (`relaid`, `refused`: counted, not indexed)
+    and the bytes of the source files read (`source_bytes`)."""
     columns: dict[str, list] = {name: [] for name in ("offset", "length", "crc32", "width", "height", "scale",
-                                                      "copied")}
+                                                      "copied", "relaid", "refused")}
     source_bytes = 0
     with open(task.path, "wb") as shard:
         at = 0
         for sequence in task.sequences:
-            for data, width, height, scale, copied, read in _frames(sequence, task.max_side, task.quality):
+            for frame in _frames(sequence, task.max_side, task.quality, task.restarts):
+                data = frame.data
                 shard.write(data)
                 padding = layout.aligned(at + len(data)) - at - len(data)
                 shard.write(_PAD[:padding])
-                for name, value in zip(columns, (at, len(data), zlib.crc32(data), width, height, scale, copied),
-                                       strict=True):
+                values = (at, len(data), zlib.crc32(data), frame.width, frame.height, frame.scale,
+                          frame.how == "copied", frame.how == "relaid", frame.refused)
+                for name, value in zip(columns, values, strict=True):
                     columns[name].append(value)
                 at += len(data) + padding
-                source_bytes += read
+                source_bytes += frame.read
     types = {"offset": np.int64, "length": np.int32, "crc32": np.uint32, "width": np.int32, "height": np.int32,
-             "scale": np.float32, "copied": bool}
+             "scale": np.float32, "copied": bool, "relaid": bool, "refused": bool}
     return {**{name: np.array(values, dtype=types[name]) for name, values in columns.items()},
             "source_bytes": source_bytes}
 
 
-# (encoded bytes, stored width, height, scale, copied byte for byte, source bytes read)
-_Frame = tuple[bytes, int, int, float, bool, int]
+class _Frame(NamedTuple):
+    """A frame as stored: its bytes, stored size and scale, how they were made, the source bytes read for it."""
+
+    data: bytes
+    width: int
+    height: int
+    scale: float
+    how: str  # "copied": the source file's bytes; "relaid": its lossless restart copy; "encoded": decoded, encoded
+    refused: bool  # restart markers were asked for and this JPEG frame is stored without them
+    read: int
 
 
-def _frames(sequence: _Sequence, max_side: int | None, quality: int) -> Iterator[_Frame]:
+def _frames(sequence: _Sequence, max_side: int | None, quality: int, restarts: bool) -> Iterator[_Frame]:
     """The stored form of each frame of `sequence`, in frame order."""
     root = Path(sequence.root)
     paths = [root / sequence.template.format(frame=sequence.frame_base + k) for k in range(sequence.frames)]
     video = video_frame(paths[0]) if paths else None
     if video is not None:
-        yield from _video_frames(paths, video[0], video[1], sequence.expected, max_side, quality)
+        yield from _video_frames(paths, video[0], video[1], sequence.expected, max_side, quality, restarts)
         return
     for path in paths:
-        yield _image_frame(path, sequence.expected, max_side, quality)
+        yield _image_frame(path, sequence.expected, max_side, quality, restarts)
 
 
-def _image_frame(path: Path, expected: tuple[int, int] | None, max_side: int | None, quality: int) -> _Frame:
+def _image_frame(path: Path, expected: tuple[int, int] | None, max_side: int | None, quality: int,
+                 restarts: bool) -> _Frame:
     data = _read_file(path)
     width, height = checked_size(np.frombuffer(data, np.uint8), path, expected)
     if max_side is None or max(width, height) <= max_side:
-        return data, width, height, 1.0, True, len(data)
+        if restarts and data.startswith(_JPEG_SIGNATURE):
+            laid = _restart_copy(data)
+            if laid is None:  # refused: the file as it is, which reads (or fails) as it would from disk
+                return _Frame(data, width, height, 1.0, "copied", True, len(data))
+            return _Frame(laid[0], width, height, 1.0, laid[1], False, len(data))
+        return _Frame(data, width, height, 1.0, "copied", False, len(data))
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR | IGNORE_ORIENTATION)
     if image is None:
         raise ImageError("image is truncated or corrupt: OpenCV cannot decode it", path)
     png = data.startswith(_PNG_SIGNATURE)
-    encoded, stored, scale = _encode(image, max_side, quality, ".png" if png else ".jpg", path)
-    return encoded, *stored, scale, False, len(data)
+    encoded, stored, scale, refused = _encode(image, max_side, quality, ".png" if png else ".jpg", path, restarts)
+    return _Frame(encoded, *stored, scale, "encoded", refused, len(data))
+
+
+def _restart_copy(data: bytes) -> tuple[bytes, str] | None:
+    """The JPEG file `data` laid out for region decode: (`data`, "copied") when it already is, with a restart marker
+    every `RESTART_INTERVAL` MCUs or fewer; (its lossless restart copy, "relaid"); None when `with_restarts`
+    refuses it."""
+    view = np.frombuffer(data, np.uint8)
+    found = restart_layout(view)
+    if found is not None and found.interval <= RESTART_INTERVAL:
+        return data, "copied"
+    relaid = with_restarts(view, RESTART_INTERVAL)
+    return None if relaid is None else (relaid, "relaid")
 
 
 def _video_frames(paths: list[Path], video: Path, first: int, expected: tuple[int, int] | None,
-                  max_side: int | None, quality: int) -> Iterator[_Frame]:
+                  max_side: int | None, quality: int, restarts: bool) -> Iterator[_Frame]:
     """A clip's frames decoded in order from frame `first`, each encoded as a JPEG at `quality`."""
     if not video.is_file():  # VideoCapture prints its own warnings for a missing file
         raise ImageError("video file missing (or not a regular file)", video)
@@ -285,26 +337,39 @@ def _video_frames(paths: list[Path], video: Path, first: int, expected: tuple[in
             if expected is not None and (image.shape[1], image.shape[0]) != expected:
                 raise ImageError(f"video frame is {image.shape[1]}x{image.shape[0]} but the manifest says "
                                  f"{expected[0]}x{expected[1]}", path)
-            encoded, stored, scale = _encode(image, max_side, quality, ".jpg", path)
-            yield encoded, *stored, scale, False, size if k == 0 else 0
+            encoded, stored, scale, refused = _encode(image, max_side, quality, ".jpg", path, restarts)
+            yield _Frame(encoded, *stored, scale, "encoded", refused, size if k == 0 else 0)
     finally:
         capture.release()
 
 
-def _encode(image: np.ndarray, max_side: int | None, quality: int, suffix: str, path: Path
-            ) -> tuple[bytes, tuple[int, int], float]:
-    """`image` capped at `max_side` on its longer side and encoded: (bytes, stored (width, height), scale)."""
+def _encode(image: np.ndarray, max_side: int | None, quality: int, suffix: str, path: Path, restarts: bool
+            ) -> tuple[bytes, tuple[int, int], float, bool]:
+    """`image` capped at `max_side` on its longer side and encoded: (bytes, stored (width, height), scale, whether
+    `restarts` asked for restart markers that the JPEG lacks)."""
     height, width = image.shape[:2]
     scale = 1.0
     if max_side is not None and max(width, height) > max_side:
         scale = max_side / max(width, height)
         size = (max(1, round(width * scale)), max(1, round(height * scale)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
-    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if suffix == ".jpg" else []
+    jpeg = suffix == ".jpg"
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if jpeg else []
+    if jpeg and restarts:
+        params += [cv2.IMWRITE_JPEG_RST_INTERVAL, _dividing_interval(-(-image.shape[1] // _OPENCV_MCU))]
     ok, encoded = cv2.imencode(suffix, image, params)
     if not ok:
         raise ImageError("OpenCV cannot encode the frame", path)
-    return encoded.tobytes(), (image.shape[1], image.shape[0]), scale
+    data, refused = encoded.tobytes(), False
+    if jpeg and restarts and restart_layout(encoded.reshape(-1)) is None:  # another MCU than OpenCV's default
+        relaid = with_restarts(encoded, RESTART_INTERVAL)
+        data, refused = (data, True) if relaid is None else (relaid, False)
+    return data, (image.shape[1], image.shape[0]), scale, refused
+
+
+def _dividing_interval(columns: int) -> int:
+    """The largest number of MCUs <= `RESTART_INTERVAL` that divides an MCU row of `columns` MCUs."""
+    return max(n for n in range(1, min(RESTART_INTERVAL, columns) + 1) if columns % n == 0)
 
 
 def _read_file(path: Path) -> bytes:
@@ -322,7 +387,7 @@ def _read_file(path: Path) -> bytes:
 
 
 def _write_index_and_info(folder: Path, manifest: Manifest, tasks: list[_Task], results: list[dict],
-                          max_side: int | None, quality: int) -> dict:
+                          max_side: int | None, quality: int, restarts: bool) -> dict:
     """index.parquet (frames in manifest row order, as the shards hold them) and store.json, last."""
     counts = manifest.column("num_frames").astype(np.int64)
     rows = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
@@ -353,7 +418,9 @@ def _write_index_and_info(folder: Path, manifest: Manifest, tasks: list[_Task], 
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "manifest": {"path": str(manifest.root), "name": manifest.name, "rows": len(counts),
                      "checksum": manifest.info[manifest_schema.CHECKSUM_KEY]},
-        "options": {"max_side": max_side, "quality": quality},
+        "options": {"max_side": max_side, "quality": quality, "restarts": {
+            "interval": RESTART_INTERVAL, **{name: int(sum(int(r[name].sum()) for r in results))
+                                             for name in ("relaid", "refused")}} if restarts else None},
         "align": layout.ALIGN,
         "shards": {layout.shard_name(n): {"size": os.path.getsize(task.path), "frames": len(r["length"])}
                    for n, (task, r) in enumerate(zip(tasks, results, strict=True))},

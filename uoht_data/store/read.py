@@ -117,6 +117,13 @@ class FrameStore:
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
         return _reopen, (str(self.root), self.info[layout.CHECKSUM_KEY])
 
+    @property
+    def restarts(self) -> bool:
+        """True when the store was packed with restart markers (`pack_store(restarts=True)`): its JPEG frames then
+        decode to the source files' pixels but are not their bytes (the index's `copied` says which frames are)."""
+        options = self.info.get("options")
+        return isinstance(options, dict) and isinstance(options.get("restarts"), dict)
+
     def close(self) -> None:
         """Close the shard files now (else when the store is collected); later reads then fail."""
         self._maps = []
