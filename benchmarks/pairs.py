@@ -15,7 +15,9 @@ targets with sqrt(w h) log-uniform in 40..240 px. Every method makes the same pa
   convention ("exact" with its reduced JPEG decode, "ostrack" at full resolution as OSTrack decodes);
 - files X: `PairDataset` from the frame files with region decode (`jpeg_region.decode_region`), float32 output;
 - store X: the same from a frame store (`store.pack.pack_store` of the benchmark's manifest, bytes copied), float32;
-- trainer X: what `uoht train` gets: the store, region decode and `PairConfig(output="uint8")` crops.
+- trainer X: what `uoht train` gets from the recommended store: the manifest packed again with restart markers
+  (`pack_store(restarts=True)`, `uoht pack --restarts`: lossless copies, the same pixels), region decode (from the
+  restart intervals) and `PairConfig(output="uint8")` crops.
 Goals (issue 23, mix): trainer exact >= 2x whole exact and floor / trainer exact >= 1.5; trainer ostrack >= 1.5x
 whole ostrack with pixels identical. Every variant's pixels are checked against the baseline's on the benchmark's
 pairs (uint8 samples normalised by `DeviceNormalise`, as on the device): "ostrack" crops identical, "exact" crops'
@@ -322,6 +324,7 @@ def main() -> None:
             decoder_table(manifest, mix, args.repeats)
             return
         store = FrameStore.open(pack_store(manifest.root, Path(tmp) / "store").out, manifest)
+        relaid = FrameStore.open(pack_store(manifest.root, Path(tmp) / "relaid", restarts=True).out, manifest)
         clock = CLOCKS[args.clock]
         conventions = ("exact", "ostrack")
         datasets: dict[str, PairDataset] = {}
@@ -329,7 +332,7 @@ def main() -> None:
             config = PairConfig(crop_convention=name)
             datasets |= {f"whole {name}": WholeFrames(manifest, config), f"files {name}": PairDataset(manifest, config),
                          f"store {name}": PairDataset(manifest, config, store=store),
-                         f"trainer {name}": PairDataset(manifest, replace(config, output="uint8"), store=store)}
+                         f"trainer {name}": PairDataset(manifest, replace(config, output="uint8"), store=relaid)}
         methods: dict[str, Callable[[Pair, np.random.Generator], None]] = {
             "floor": floor_pair, "ostrack-style": ostrack_pair, **{n: uoht_runner(d) for n, d in datasets.items()}}
         measured = [n for n in datasets if not n.startswith("whole")]

@@ -13,7 +13,10 @@ pixels.
 In one run:
 1. `uoht pack` (`pack_store`) of the manifest with `--workers 1` and `--workers 2`, the source files evicted from
    the page cache before each (`posix_fadvise(POSIX_FADV_DONTNEED)`, a pack reads the dataset once from disk):
-   MB/s of source bytes and frames/s (`--reads-only`: one warm pack, no figures);
+   MB/s of source bytes and frames/s (`--reads-only`: one warm pack, no figures); `--restarts` adds warm packs
+   with `--restarts` (every JPEG stored as its lossless restart copy, `jpeg_relayout.with_restarts`: the CPU's work,
+   not the disk's) beside warm byte-copy packs, with this process's CPU time per frame at `--workers 1`, and the
+   restart store's size against the byte-copy store's (use a small `--fraction`: a copy costs ~15-35 ms a frame);
 2. the store's size against the source files' (goal <= 1.05x: frames copied byte for byte, 4096-aligned);
 3. random frame reads, the encoded bytes only (no decode): `FrameStore.frame_bytes` (CRC-32 checked) against
    opening, reading and closing each frame's file (what `uoht_data.images` does today), on a cold page cache
@@ -39,6 +42,7 @@ Run: python benchmarks/store.py [--work /tmp/uoht-store-bench] [--fraction 0.004
      python benchmarks/store.py --reads-only --drop-caches --fraction 0.015 --frames-per-sequence 400 \
          --frame-size 320x180   (~53k frame files in ~130 sequence folders, ~1 GB)
      python benchmarks/store.py --pack-only --stores /dev/shm/uoht-stores   (the packs' CPU part: no disk writes)
+     python benchmarks/store.py --pack-only --restarts --fraction 0.0005   (the cost of --restarts)
 """
 
 import argparse
@@ -287,7 +291,8 @@ def _size(text: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def _pack_figures(manifest, stores: Path, files: list[Path], source_bytes: int, reads_only: bool):  # noqa: ANN001, ANN202
+def _pack_figures(manifest, stores: Path, files: list[Path], source_bytes: int, reads_only: bool,  # noqa: ANN001
+                  restarts: bool):  # noqa: ANN202
     """Section 1: the packs' throughput (or, `reads_only`, one warm pack); the `--workers 1` warm pack's report."""
     from uoht_data.store import pack_store
 
@@ -307,8 +312,35 @@ def _pack_figures(manifest, stores: Path, files: list[Path], source_bytes: int, 
                   f"MB/s  {report.frames / report.seconds:7.0f} frames/s  ({report.shards} shards)")
     for cache in ("cold", "warm"):
         print(f"  {cache}: workers 2 / workers 1: {rates[1, cache].seconds / rates[2, cache].seconds:.2f}x")
+    if restarts:
+        _restart_figures(manifest, stores, rates[1, "warm"])
     shutil.rmtree(stores / "store-2")  # the benchmark's own output
     return rates[1, "warm"]
+
+
+def _restart_figures(manifest, stores: Path, copied) -> None:  # noqa: ANN001 - a Manifest and a PackReport
+    """`--restarts`: warm packs with restart copies against warm byte-copy packs in turn (frames/s; CPU ms a frame of
+    this process at --workers 1), and the restart store's size against the byte-copy store's."""
+    from uoht_data.store import pack_store
+
+    print("\n1b. pack with --restarts (warm; each JPEG relaid by with_restarts, its two checking decodes included), "
+          "beside byte-copy packs in the same run")
+    for workers in (1, 2):
+        figures = {}
+        for restarts in (False, True):
+            os.sync()
+            started, cpu = time.perf_counter(), time.process_time()
+            report = figures[restarts] = pack_store(manifest.root, stores / f"store-r{workers}", workers=workers,
+                                                    restarts=restarts)
+            wall, cpu = time.perf_counter() - started, time.process_time() - cpu
+            per_frame = f"  {1e3 * cpu / report.frames:6.2f} CPU ms a frame" if workers == 1 else ""
+            print(f"  --workers {workers}{' --restarts' if restarts else '           '}: {wall:6.1f} s  "
+                  f"{report.frames / wall:7.0f} frames/s{per_frame}  ({report.relaid:,} relaid, "
+                  f"{report.refused:,} refused)")
+        print(f"  --workers {workers}: --restarts packs at {figures[False].seconds / figures[True].seconds:.3f}x the "
+              f"byte copy's rate; its store is {figures[True].bytes / figures[False].bytes:.4f}x the byte copy's "
+              f"({figures[True].bytes / copied.source_bytes:.4f}x the source files)")
+        shutil.rmtree(stores / f"store-r{workers}")
 
 
 def main() -> None:
@@ -327,6 +359,7 @@ def main() -> None:
                         "tmpfs such as /dev/shm takes the disk's write speed out of the pack figures")
     parser.add_argument("--pack-only", action="store_true", help="sections 1 and 2 only")
     parser.add_argument("--reads-only", action="store_true", help="one pack, no pack figures: sections 2 and 3")
+    parser.add_argument("--restarts", action="store_true", help="also warm packs with --restarts beside byte copies")
     parser.add_argument("--drop-caches", type=int, nargs="?", const=2, choices=(2, 3), metavar="2|3",
                         help="also read after `echo 2 > /proc/sys/vm/drop_caches` (the dentry and inode caches; "
                         "root; every process on the machine loses its cached metadata), or 3 (also every cached "
@@ -352,7 +385,7 @@ def main() -> None:
           f"cores: {os.cpu_count()}, load {os.getloadavg()[0]:.1f}; CRC-32 by {crc32.__module__}")
 
     stores = args.stores or args.work
-    report = _pack_figures(manifest, stores, files, source_bytes, args.reads_only)
+    report = _pack_figures(manifest, stores, files, source_bytes, args.reads_only, args.restarts)
     store_root = stores / "store-1"
     ratio = report.bytes / report.source_bytes
     print(f"\n2. store size: {report.bytes / 1e9:.3f} GB for {report.source_bytes / 1e9:.3f} GB of source files = "
