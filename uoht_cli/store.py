@@ -28,8 +28,9 @@ def pack_command(
     restarts: Annotated[bool, typer.Option("--restarts", help="Store every JPEG frame with a restart marker every 8 "
                                                                "MCUs (a lossless copy: the same pixels, not the same "
                                                                "bytes), so training decodes only a crop's region; "
-                                                               "recommended for uoht train. Files it cannot copy so "
-                                                               "are copied as they are.")] = False,
+                                                               "recommended for uoht train. ~20 CPU ms a 1280x720 "
+                                                               "frame (use --workers); files it cannot copy so are "
+                                                               "copied as they are.")] = False,
 ) -> None:
     """Pack every frame MANIFEST references into a frame store at OUT: shard files, index.parquet, store.json.
 
