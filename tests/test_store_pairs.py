@@ -13,6 +13,7 @@ from torch.utils.data import DataLoader
 
 from uoht_data.errors import ImageError, StoreError
 from uoht_data.images import decode_image, decode_image_bytes
+from uoht_data.jpeg_region import turbojpeg
 from uoht_data.layouts import write_coco_dataset, write_lasot_sequence
 from uoht_data.manifest.build import build_manifest
 from uoht_data.manifest.load import Manifest, load_manifest
@@ -97,6 +98,39 @@ def test_pairs_from_a_copied_store_equal_pairs_from_files_bit_for_bit(packed, co
             _assert_same(sample, stored.sample(row, seed))
             pairings.add(sample["meta"]["pairing"])
     assert pairings == {"ostrack", "uoht"}  # both ways of making a pair, on JPEG and PNG frames
+
+
+def test_pairs_from_a_restart_store_equal_pairs_from_files(tmp_path):
+    """A `--restarts` store: its 1280x720 frames' small regions are decoded from their restart intervals, and the
+    samples are the files' (bit for bit under "ostrack"; under "exact" the boxes, masks and heat maps identical and
+    the crops within 1 grey level, the region decode's stated tolerance)."""
+    rng = np.random.default_rng(1)
+    boxes = np.array([[300 + 9 * t, 200 + 4 * t, 40, 32] for t in range(20)])
+    frames = [cv2.resize(_frame(rng, (40, 50, 10, 8)), (1280, 720), interpolation=cv2.INTER_CUBIC) for _ in boxes]
+    write_lasot_sequence(tmp_path / "data" / "lasot", "fish-1", boxes, images=frames)
+    spec = parse_spec({"name": "t", "seed": 0, "sources": [{"kind": "lasot", "name": "lasot", "split": "all",
+                                                            "root": str(tmp_path / "data" / "lasot")}]},
+                      tmp_path / "spec.toml")
+    build_manifest(spec, tmp_path / "manifest")
+    manifest = load_manifest(tmp_path / "manifest")
+    report = pack_store(manifest.root, tmp_path / "store", restarts=True)
+    assert report.relaid == 20 or turbojpeg() is None
+    grey = 1 / 255 / min(PairConfig().std)  # one grey level in the normalised crops
+    for convention in ("ostrack", "exact"):
+        config = PairConfig(crop_convention=convention)
+        files = PairDataset(manifest, config, seed=3)
+        stored = PairDataset(manifest, config, seed=3, store=tmp_path / "store")
+        for seed in range(6):
+            a, b = files.sample(0, seed), stored.sample(0, seed)
+            if convention == "ostrack":
+                _assert_same(a, b)
+                continue
+            for key, value in a.items():
+                if isinstance(value, torch.Tensor) and value.dtype == torch.float32 and value.dim() == 3 and \
+                        value.shape[0] == 3:
+                    assert (value - b[key]).abs().mean() <= grey, key
+                elif isinstance(value, torch.Tensor):
+                    assert torch.equal(value, b[key]), key
 
 
 @pytest.mark.parametrize(("convention", "workers", "context"),
