@@ -34,9 +34,10 @@ def pack_command(
 ) -> None:
     """Pack every frame MANIFEST references into a frame store at OUT: shard files, index.parquet, store.json.
 
-    JPEG and PNG files are copied byte for byte (unless over --max-side or --restarts); frames of .mp4 clips are
-    encoded once at --quality. The store records the manifest's fingerprint: a store of an earlier build is refused when
-    read. A missing or unreadable frame is one error line naming its file (exit 2), and nothing is written.
+    JPEG and PNG files are copied byte for byte (unless over --max-side, or JPEGs with --restarts: the same
+    pixels); frames of .mp4 clips are encoded once at --quality. The store records the manifest's fingerprint: a
+    store of an earlier build is refused when read. A missing or unreadable frame is one error line naming its file
+    (exit 2), and nothing is written.
     """
     console = output()
     os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # FFmpeg's own warnings would be lines beside uoht's

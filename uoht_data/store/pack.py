@@ -123,7 +123,7 @@ def pack_store(manifest_dir: str | Path, out: str | Path, workers: int = 1, engi
     `on_frames` with the frame count of each shard written (a progress bar). A frame file that is missing, not an
     image, or of another size than the manifest records is an `ImageError` naming it, and nothing is installed.
     `restarts` stores every JPEG frame with restart markers (see the module docstring); store.json's options
-    record it with the counts of frames relaid, encoded with markers and refused.
+    record it (the interval) with the counts of frames relaid and refused.
     """
     started = time.perf_counter()
     if engine not in ENGINES:
