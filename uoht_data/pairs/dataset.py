@@ -85,7 +85,8 @@ class PairDataset(Dataset):
     `store` (a folder written by `uoht pack` from this build of the manifest, or a `FrameStore` opened for it)
     gives the frames' bytes instead of their files: opened once here (a stale store is a `StoreError`), memory-mapped
     once per process, no file opened per frame. A store that copied the frames' bytes gives the very samples the
-    files give; one packed with `--max-side` holds smaller frames, and the manifest's boxes are scaled to them.
+    files give; one packed with `--max-side` holds smaller frames, and the manifest's boxes are scaled to them. A
+    DataLoader batch (`__getitems__`) asks the store for all its frames at once before reading them.
     """
 
     def __init__(self, manifest: Manifest, config: PairConfig = PairConfig(), seed: int = 0,  # noqa: B008 - frozen
@@ -114,16 +115,44 @@ class PairDataset(Dataset):
     def __getitem__(self, item: Item | int) -> dict[str, Any]:
         """The sample of a row index (an integer, numpy's too) or of a `SampleItem`; PairError for anything else (a
         bool, a float, a string), IndexError for a row outside the manifest."""
+        return self.sample(*self._row_seed(item))
+
+    def __getitems__(self, items: Sequence[Item | int]) -> list[dict[str, Any]]:
+        """The samples of a batch's items, `[self[item] for item in items]` (a DataLoader with a batch size calls
+        this, in each worker, and collates the list). From a store, the frames every item's first draw attempt reads
+        are first asked of the kernel all at once (`FrameStore.prefetch`), so a cold batch waits for one overlapped
+        read instead of one read per frame in turn (benchmarks/prefetch_batches.py). The plan (`_first_frames`)
+        replays only the frame ids of each draw from a fresh generator, so samples, `stats` and errors are those of
+        `__getitem__`; a redraw (rare) reads its frames unprefetched, and a first attempt redrawn before its decode
+        leaves its frames merely read ahead."""
+        if self.store is not None:
+            self.store.prefetch([frame for item in items for frame in self._first_frames(item)])
+        return [self[item] for item in items]
+
+    def _row_seed(self, item: Item | int) -> tuple[int, int]:
+        """(row, seed) of an item: a `SampleItem`'s, or a row index's with the seed made from (dataset `seed`, row);
+        PairError for anything else, IndexError for a row index outside the manifest."""
         if isinstance(item, int | np.integer) and not isinstance(item, bool | np.bool_):
             row = int(item)
             if not 0 <= row < len(self.manifest):
                 raise IndexError(f"row {row} outside manifest of {len(self.manifest)} sequences")
-            seed = int(np.random.SeedSequence([self.seed, row]).generate_state(1, np.uint64)[0] >> np.uint64(1))
-            return self.sample(row, seed)
+            return row, int(np.random.SeedSequence([self.seed, row]).generate_state(1, np.uint64)[0] >> np.uint64(1))
         index, seed = getattr(item, "index", None), getattr(item, "seed", None)
         if not all(_is_integer(v) for v in (index, seed)):
             raise PairError(f"PairDataset index must be a row number or a SampleItem(index, seed), got {item!r}")
-        return self.sample(int(index), int(seed))
+        return int(index), int(seed)
+
+    def _first_frames(self, item: Item | int) -> list[tuple[int, int]]:
+        """The (row, frame)s that the first draw attempt of `item`'s sample reads, each once; none for a row outside
+        the manifest (`sample` refuses it) or without a visible frame. The frame ids are the first draws of the
+        sample's generator (`_draw`), so a fresh generator on the same seed replays them without touching the
+        sample's; `_frames` counts into a throwaway counter, not `stats`."""
+        row, seed = self._row_seed(item)
+        if not 0 <= row < len(self.manifest):
+            return []
+        pairing = self.pairing[self.manifest.column("source")[row]]
+        ids = self._frames(pairing, self.manifest.visible(row), np.random.default_rng(seed), Counter())
+        return [] if isinstance(ids, str) else [(row, frame) for frame in sorted({*ids[0], *ids[1]})]
 
     @cached_property
     def photometric(self) -> Photometric:
@@ -179,7 +208,7 @@ class PairDataset(Dataset):
         pairing = self.pairing[source]
         scale = 1.0 if self.store is None else self.store.scale(row)  # the boxes on the stored frames
         boxes = m.boxes(row) if scale == 1.0 else m.boxes(row) * scale
-        frames = self._frames(pairing, m.visible(row), rng)
+        frames = self._frames(pairing, m.visible(row), rng, self.stats)
         if isinstance(frames, str):
             return frames
         templates, searches = frames
@@ -256,10 +285,11 @@ class PairDataset(Dataset):
                                "search_frames": torch.tensor(searches, dtype=torch.int64)}
         return sample
 
-    def _frames(self, pairing: str, visible: np.ndarray, rng: np.random.Generator) -> FrameIds | str:
+    def _frames(self, pairing: str, visible: np.ndarray, rng: np.random.Generator,
+                stats: Counter[str]) -> FrameIds | str:
         """(template frames, search frames), the base template first, or a redraw reason. A UOHT pair, an image
-        row and a row with one visible frame repeat one frame for every crop; video rows paired the OSTrack way
-        follow `frame_sample_mode` (`pairs.frame_ids`)."""
+        row and a row with one visible frame repeat one frame for every crop (the last counted in `stats` as
+        "single_visible_frame"); video rows paired the OSTrack way follow `frame_sample_mode` (`pairs.frame_ids`)."""
         cfg = self.config
         k, n = cfg.num_templates, cfg.num_search
         shown = np.flatnonzero(visible)
@@ -269,7 +299,7 @@ class PairDataset(Dataset):
             frame = int(shown[rng.integers(len(shown))])
             return (frame,) * k, (frame,) * n
         if len(shown) == 1:
-            self.stats["single_visible_frame"] += 1
+            stats["single_visible_frame"] += 1
             return (int(shown[0]),) * k, (int(shown[0]),) * n
         mode, gap = cfg.frame_sample_mode, cfg.max_sample_interval
         if mode in ("trident", "trident_pro"):
