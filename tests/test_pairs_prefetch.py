@@ -189,12 +189,15 @@ def test_bad_items_and_a_closed_store_fail_as_getitem_does(built):
     store = FrameStore.open(store_dir, manifest)
     dataset = PairDataset(manifest, PairConfig(), seed=0, store=store)
     for bad, error in ((len(manifest), IndexError), (-1, IndexError), (SampleItem(-1, 0), IndexError),
-                       (1.5, Exception), ("0", Exception)):
+                       (SampleItem(0, -1), ValueError), (SampleItem(0.5, 0), Exception), (1.5, Exception),
+                       ("0", Exception), (True, Exception)):
         with pytest.raises(error) as one:
             dataset[bad]
         with pytest.raises(type(one.value), match=re.escape(str(one.value))):
             dataset.__getitems__([0, bad])
     assert dataset.__getitems__([]) == []
+    as_collated = SampleItem(torch.tensor(0), torch.tensor(7))  # what `default_collate` makes of SampleItems
+    _assert_same(dataset.__getitems__([as_collated, np.int64(1)])[0], dataset[SampleItem(0, 7)])
     store.close()  # after reads in this process, as before none
     with pytest.raises(StoreError, match="the store is closed; open it again"):
         dataset.__getitems__([0])
