@@ -1,8 +1,8 @@
 """`PairDataset.__getitems__` (a DataLoader batch): the samples of `__getitem__` one at a time, bit for bit, with and
-without a store, for OSTrack video pairs (one and 2 + 3 stacked frames), UOHT video and image pairs, row indices and
-`SampleItem`s; from a store it prefetches exactly the frames the first draw attempts read, once for the batch,
-without touching `stats`; DataLoader batches (0 and 2 forked workers) are the per-item ones collated; a closed
-store and a row without a visible frame fail or pass as `__getitem__` does."""
+without a store, for OSTrack video pairs (one and 2 + 3 stacked frames, every frame sample mode), UOHT video and image
+pairs, row indices and `SampleItem`s; from a store it prefetches exactly the frames the first draw attempts read, once
+for the batch, without touching `stats`; DataLoader batches (0 and 2 forked workers) are the per-item ones collated;
+bad items, a closed store and a row without a visible frame fail or pass as `__getitem__` does."""
 
 import re
 from pathlib import Path
@@ -106,7 +106,10 @@ def _assert_same(a: dict, b: dict) -> None:
 CASES = {"ostrack": ({}, {}), "ostrack stacked 2+3": ({"num_templates": 2, "num_search": 3}, {}),
          "uoht": ({}, {"lasot": "uoht", "ruod": "uoht"}), "uoht stacked 2+3": ({"num_templates": 2, "num_search": 3},
                                                                             {"lasot": "uoht"}),
-         "uint8": ({"output": "uint8"}, {})}
+         "uint8": ({"output": "uint8"}, {}),
+         "order 2+2": ({"frame_sample_mode": "order", "num_templates": 2, "num_search": 2}, {}),
+         "trident_pro": ({"frame_sample_mode": "trident_pro", "num_templates": 2, "max_sample_interval": (8,)}, {}),
+         "clip 1+3": ({"frame_sample_mode": "clip", "num_search": 3, "clip_stride": (1, 3)}, {})}
 
 
 @pytest.mark.parametrize("case", CASES)
