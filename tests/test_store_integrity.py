@@ -231,6 +231,8 @@ def test_prefetch_reads_ahead_and_leaves_every_check_to_frame_bytes(tmp_path: Pa
     store.close()
     with pytest.raises(StoreError, match="the store is closed"):
         store.prefetch([(0, 0)])
+    with pytest.raises(StoreError, match="the store is closed"):  # after reads in this process: no stale map
+        store.frame_bytes(0, 0)
 
 
 class _Frames(Dataset):

@@ -74,11 +74,13 @@ def _lines(output: str) -> list[str]:
 def test_training_from_the_store_repeats_the_runs_losses_from_files(tmp_path: Path) -> None:
     work = _scene(tmp_path)
     runner = CliRunner()
-    files = runner.invoke(app, ["train", str(_config(work)), "--out", str(tmp_path / "files"), "--no-progress"])
+    files = runner.invoke(app, ["train", str(_config(work)), "--out", str(tmp_path / "files"), "--no-progress",
+                                 "--threads", "1"])
     assert files.exit_code == 0, files.output
     _move_sources(work)
     config = _config(work, 'store = "store"')
-    stored = runner.invoke(app, ["train", str(config), "--out", str(tmp_path / "stored"), "--no-progress"])
+    stored = runner.invoke(app, ["train", str(config), "--out", str(tmp_path / "stored"), "--no-progress",
+                                 "--threads", "1"])
     assert stored.exit_code == 0, stored.output
     assert len(_losses(tmp_path / "stored")) == 2
     assert _losses(tmp_path / "stored") == _losses(tmp_path / "files")  # bit for bit: the same pairs
@@ -133,10 +135,10 @@ def test_val_store_reads_the_validation_manifests_frames(tmp_path: Path) -> None
     stored = work / "stored.toml"
     stored.write_text(files.read_text(encoding="utf-8") + '[data]\nstore = "store"\nval_store = "store"\n',
                       encoding="utf-8")
-    result = runner.invoke(app, ["train", str(files), "--out", str(tmp_path / "f"), "--no-progress"])
+    result = runner.invoke(app, ["train", str(files), "--out", str(tmp_path / "f"), "--no-progress", "--threads", "1"])
     assert result.exit_code == 0, result.output
     _move_sources(work)
-    result = runner.invoke(app, ["train", str(stored), "--out", str(tmp_path / "s"), "--no-progress"])
+    result = runner.invoke(app, ["train", str(stored), "--out", str(tmp_path / "s"), "--no-progress", "--threads", "1"])
     assert result.exit_code == 0, result.output
     val_loss = [r["val_loss"] for r in read_metrics(tmp_path / "s" / "metrics.jsonl", "val")]
     assert val_loss == [r["val_loss"] for r in read_metrics(tmp_path / "f" / "metrics.jsonl", "val")]

@@ -126,7 +126,7 @@ class FrameStore:
 
     def close(self) -> None:
         """Close the shard files now (else when the store is collected); later reads then fail."""
-        self._maps = []
+        self._maps, self._pid = [], -1  # the next read finds no map of this process, and the store closed
         self._closer()
 
     def __len__(self) -> int:
