@@ -114,8 +114,8 @@ class _Handle:
 class _TurboJpeg:
     """The TurboJPEG 3 functions `decode_region` calls, from one loaded `libturbojpeg`, and this process's handles.
 
-    `handles` keeps one `_Handle` per thread (a `threading.local`, read only through `_handle`): a decode then costs
-    no tj3Init / tj3Destroy (2-5 us of a 0.8-1.3 ms decode, benchmarks/pairs.py --decoders), and a handle is never
+    `handles` keeps one `_Handle` per thread (a `threading.local`, read only through `_handle`), made anew for each
+    file (`header`: one tj3Init / tj3Destroy, 2-5 us of a 0.8-1.3 ms decode), and a handle is never
     shared by two threads, nor used in a process forked after it was made (its pid is checked on every use). It is
     a cache of this one loaded library, invisible in the API: a handle left in an error state is dropped and the
     next decode makes a new one, so no decode depends on the ones before it."""
@@ -160,7 +160,12 @@ class _TurboJpeg:
 
     def header(self, data: np.ndarray) -> _Header | None:
         """The header of the JPEG `data` as TurboJPEG reads it; None when this library cannot decode the file as
-        OpenCV does (a header error or warning, CMYK, not 8-bit, lossless, a progressive file missing scans)."""
+        OpenCV does (a header error or warning, CMYK, not 8-bit, lossless, a progressive file missing scans).
+
+        Each file starts on a fresh handle: a libjpeg decompressor keeps the quantisation and Huffman tables of the
+        files it read before, so a file missing a table (a DQT damaged, OpenCV's "cannot decode") would be decoded
+        with another file's."""
+        self._drop_handle()
         lib, tj = self.lib, self._handle()
         if not tj or lib.tj3DecompressHeader(tj, data.ctypes.data, data.size):
             self._drop_handle()
