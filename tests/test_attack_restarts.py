@@ -9,19 +9,25 @@ original's pixels in OpenCV.
 
 import ctypes
 import multiprocessing
+import signal
 import struct
+import subprocess
+import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_store import build, frames_of, write_sources
 
-from uoht_data.errors import ImageError
+from uoht_data.errors import ImageError, StoreError
 from uoht_data.images import IGNORE_ORIENTATION, decode_image_bytes
 from uoht_data.jpeg_region import decode_region, turbojpeg
 from uoht_data.jpeg_relayout import with_restarts
 from uoht_data.jpeg_restart import restart_layout
+from uoht_data.store import FrameStore, pack_store
 
 pytestmark = pytest.mark.skipif(turbojpeg() is None, reason="no TurboJPEG 3 library in this environment")
 
@@ -255,3 +261,45 @@ def test_a_file_missing_its_quantisation_table_is_opencvs_error_after_any_other_
     with pytest.raises(ImageError, match="OpenCV cannot decode it") as caught:
         decode_region(damaged, "seq/00000002.jpg", (24, 55, 48, 70), 1)
     assert str(caught.value).startswith("seq/00000002.jpg: ")
+
+
+_KILL_RESTART_PACK = """
+import os, signal, sys
+from uoht_data.store import pack_store
+
+def kill_at(step):
+    if step == sys.argv[3]:
+        os.kill(os.getpid(), signal.SIGKILL)
+
+pack_store(sys.argv[1], sys.argv[2], workers=int(sys.argv[4]), restarts=True, on_step=kill_at)
+"""
+
+
+@pytest.mark.parametrize(("step", "workers"), [("planned", 1), ("shard 0", 2), ("written", 1)])
+def test_a_restart_pack_killed_before_its_swap_leaves_the_old_store(tmp_path: Path, step: str, workers: int) -> None:
+    """SIGKILL during `uoht pack --restarts` (relaying frames in one or two workers, or with its shards written):
+    the plain store packed before still opens with every frame, a partial store left beside never opens, and the
+    next restart pack replaces it with a store of restart copies."""
+    manifest = build(tmp_path, write_sources(tmp_path / "data")[:3])
+    out = tmp_path / "store"
+    pack_store(manifest.root, out)
+    done = subprocess.run([sys.executable, "-c", _KILL_RESTART_PACK, str(manifest.root), str(out), step,
+                           str(workers)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == -signal.SIGKILL, done.stderr
+    old = FrameStore.open(out, manifest)
+    assert not old.restarts
+    for row, frame in frames_of(manifest):
+        old.frame_bytes(row, frame)
+    for left in (p for p in tmp_path.iterdir() if p.name.startswith(".store.") and "lock" not in p.name):
+        try:  # the pack's folder beside: a partial store never opens, a whole one (shards written) reads every frame
+            beside = FrameStore.open(left, manifest)
+        except StoreError:
+            continue
+        assert step == "written" and beside.restarts
+        for row, frame in frames_of(manifest):
+            beside.frame_bytes(row, frame)
+    report = pack_store(manifest.root, out, restarts=True)
+    store = FrameStore.open(out, manifest)
+    assert store.restarts and report.relaid > 0
+    for row, frame in frames_of(manifest):
+        assert restart_layout(np.frombuffer(store.frame_bytes(row, frame), np.uint8)) is not None
