@@ -18,8 +18,13 @@ from uoht_cli import store as store_cli
 from uoht_cli import track as track_cli
 from uoht_cli import train as train_cli
 from uoht_cli import view as view_cli
-from uoht_cli.output import EXIT_BAD_INPUT, exit_codes, output
+from uoht_cli.output import EXIT_BAD_INPUT, EXIT_INTERRUPTED, exit_codes, output
 from uoht_data import __version__
+
+
+class _Interrupted(BaseException):
+    """Ctrl-C inside typer's argument parsing or a command's call: typer would turn a KeyboardInterrupt there into a
+    silent exit 130 (before the command's `exit_codes` guard is entered, nothing says why); this passes through it."""
 
 
 class _Group(TyperGroup):
@@ -29,7 +34,10 @@ class _Group(TyperGroup):
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
              standalone_mode: bool = True, **extra: Any) -> Any:
         if not standalone_mode:  # called from code (`uoht demo`): exceptions and exit codes go to the caller
-            return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            try:
+                return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            except _Interrupted:
+                raise KeyboardInterrupt from None
         if not (sys.argv[1:] if args is None else args):
             return super().main(args, prog_name, complete_var, **extra)  # no arguments: the help (no_args_is_help)
         console = output()
@@ -38,6 +46,8 @@ class _Group(TyperGroup):
                 code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
             except typer.Abort:
                 console.fail("aborted", EXIT_BAD_INPUT)
+            except _Interrupted:
+                console.fail("interrupted", EXIT_INTERRUPTED)
             except typer.TyperException as exc:  # click's ClickException, UsageError, BadParameter ...
                 context = getattr(exc, "ctx", None)
                 hint = f" (see {context.command_path} --help)" if context is not None else ""
@@ -45,6 +55,18 @@ class _Group(TyperGroup):
         except typer.Exit as stop:
             code = stop.exit_code
         sys.exit(code if isinstance(code, int) else 0)
+
+    def make_context(self, *args: Any, **kwargs: Any) -> Any:
+        try:
+            return super().make_context(*args, **kwargs)
+        except KeyboardInterrupt:
+            raise _Interrupted from None
+
+    def invoke(self, ctx: Any) -> Any:
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            raise _Interrupted from None
 
 
 app = typer.Typer(
