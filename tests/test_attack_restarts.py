@@ -20,10 +20,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_jpeg_restart import same_as_opencv
 from test_store import build, frames_of, write_sources
 
 from uoht_data.errors import ImageError, StoreError
-from uoht_data.images import IGNORE_ORIENTATION, decode_image_bytes
+from uoht_data.images import IGNORE_ORIENTATION
 from uoht_data.jpeg_region import decode_region, turbojpeg
 from uoht_data.jpeg_relayout import with_restarts
 from uoht_data.jpeg_restart import restart_layout
@@ -233,17 +234,7 @@ def test_a_damaged_restart_copy_gives_the_whole_decodes_pixels_or_its_error(
         extent: tuple[int, int]) -> None:
     data = np.frombuffer(_mutated(_COPIES[copy], edits), np.uint8)
     region = (corner[0], corner[1], corner[0] + extent[0], corner[1] + extent[1])
-    try:
-        whole = decode_image_bytes(data, "seq/00000001.jpg", reduce)
-    except ImageError as error:
-        with pytest.raises(ImageError) as caught:
-            decode_region(data, "seq/00000001.jpg", region, reduce)
-        assert str(caught.value) == str(error)
-        return
-    got = decode_region(data, "seq/00000001.jpg", region, reduce)
-    x, y = got.origin
-    assert got.frame_size == (whole.shape[1], whole.shape[0])
-    np.testing.assert_array_equal(got.image, whole[y : y + got.image.shape[0], x : x + got.image.shape[1]])
+    same_as_opencv(data, region, reduce)
 
 
 @pytest.mark.parametrize("restarts", [False, True])

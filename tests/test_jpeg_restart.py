@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from PIL import Image
+from test_region_decode import photo
 
 import uoht_data.jpeg_region as jpeg_region
 from uoht_data.errors import ImageError
@@ -25,16 +26,8 @@ from uoht_data.jpeg_restart import restart_layout
 pytestmark = pytest.mark.skipif(turbojpeg() is None, reason="no TurboJPEG 3 library in this environment")
 
 
-def _photo(size: tuple[int, int], seed: int = 0) -> np.ndarray:
-    width, height = size
-    rng = np.random.default_rng(seed)
-    coarse = rng.uniform(0, 255, (height // 7 + 2, width // 7 + 2, 3)).astype(np.float32)
-    image = cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC) + rng.normal(0, 8, (height, width, 3))
-    return np.clip(image, 0, 255).astype(np.uint8)
-
-
 def _jpeg(size: tuple[int, int], subsampling: str = "4:2:0", seed: int = 0, **options) -> np.ndarray:
-    image = Image.fromarray(_photo(size, seed))
+    image = Image.fromarray(photo(size, seed))
     out = io.BytesIO()
     if subsampling == "gray":
         image.convert("L").save(out, "JPEG", quality=88, **options)
@@ -54,7 +47,7 @@ def _regions(width: int, height: int, rng: np.random.Generator) -> list[tuple[in
     return fixed + drawn
 
 
-def _same_as_opencv(data: np.ndarray, region: tuple[int, int, int, int], reduce: int) -> None:
+def same_as_opencv(data: np.ndarray, region: tuple[int, int, int, int], reduce: int) -> None:
     """`decode_region` gives OpenCV's whole decode sliced (`images.decode_image_bytes`), or its error."""
     try:
         whole = decode_image_bytes(data, "frame.jpg", reduce)
@@ -126,7 +119,7 @@ def test_files_not_laid_out_for_it_are_decoded_as_before() -> None:
     for name, data in hostile.items():
         assert restart_layout(np.ascontiguousarray(data)) is None, name
         for region, reduce in (((20, 150, 120, 230), 1), ((0, 0, 333, 241), 2), ((300, 10, 333, 40), 4)):
-            _same_as_opencv(data, region, reduce)
+            same_as_opencv(data, region, reduce)
 
 
 def test_bit_flips_anywhere_give_the_whole_decodes_pixels_or_its_error() -> None:
@@ -143,7 +136,7 @@ def test_bit_flips_anywhere_give_the_whole_decodes_pixels_or_its_error() -> None
             flipped[at] ^= 1 << rng.randrange(8)
         data = np.frombuffer(bytes(flipped), np.uint8)
         x0, y0 = rng.randrange(0, 300), rng.randrange(0, 220)
-        _same_as_opencv(data, (x0, y0, x0 + rng.randrange(1, 120), y0 + rng.randrange(1, 90)), rng.choice([1, 2]))
+        same_as_opencv(data, (x0, y0, x0 + rng.randrange(1, 120), y0 + rng.randrange(1, 90)), rng.choice([1, 2]))
 
 
 def test_a_truncated_file_laid_out_for_it_is_the_whole_decoders_error() -> None:
@@ -166,4 +159,4 @@ def test_the_layout_check_takes_any_bytes(cut: int, junk: bytes, tail: bool) -> 
     data = np.frombuffer(_BASE[:cut] + junk + (b"\xff\xd9" if tail else b""), np.uint8)
     layout = restart_layout(data)
     assert layout is None or layout.size == (64, 48)
-    _same_as_opencv(data, (10, 10, 40, 30), 1)
+    same_as_opencv(data, (10, 10, 40, 30), 1)

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from test_store_pairs import assert_same
 from torch.utils.data import DataLoader, default_collate
 
 from uoht_data.errors import StoreError
@@ -90,19 +91,6 @@ def _items(manifest: Manifest) -> list:
     return [*range(len(manifest)), *(SampleItem(row, seed) for seed in (3, 11) for row in range(len(manifest)))]
 
 
-def _assert_same(a: dict, b: dict) -> None:
-    """Every tensor equal bit for bit (dtype and shape too), every other value (meta) equal."""
-    assert a.keys() == b.keys()
-    for key in a:
-        if isinstance(a[key], dict):
-            _assert_same(a[key], b[key])
-        elif isinstance(a[key], torch.Tensor):
-            assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
-            assert torch.equal(a[key], b[key]), key
-        else:
-            assert a[key] == b[key], key
-
-
 CASES = {"ostrack": ({}, {}), "ostrack stacked 2+3": ({"num_templates": 2, "num_search": 3}, {}),
          "uoht": ({}, {"lasot": "uoht", "ruod": "uoht"}), "uoht stacked 2+3": ({"num_templates": 2, "num_search": 3},
                                                                             {"lasot": "uoht"}),
@@ -124,7 +112,7 @@ def test_getitems_gives_getitems_samples_bit_for_bit(built, case, stored):
     got = batch.__getitems__(items)
     assert len(got) == len(expected)
     for a, b in zip(expected, got, strict=True):
-        _assert_same(a, b)
+        assert_same(a, b)
     assert batch.stats == one.stats  # redraws and single visible frames, counted once each, by the real draws
     assert {s["meta"]["pairing"] for s in got} == ({"uoht"} if case.startswith("uoht") else {"ostrack", "uoht"})
 
@@ -184,7 +172,7 @@ def test_dataloader_batches_equal_the_per_item_samples_collated(built, workers):
     got = list(loader)
     assert len(got) == len(expected) == 3
     for a, b in zip(expected, got, strict=True):
-        _assert_same(a, b)
+        assert_same(a, b)
 
 
 def test_bad_items_and_a_closed_store_fail_as_getitem_does(built):
@@ -200,7 +188,7 @@ def test_bad_items_and_a_closed_store_fail_as_getitem_does(built):
             dataset.__getitems__([0, bad])
     assert dataset.__getitems__([]) == []
     as_collated = SampleItem(torch.tensor(0), torch.tensor(7))  # what `default_collate` makes of SampleItems
-    _assert_same(dataset.__getitems__([as_collated, np.int64(1)])[0], dataset[SampleItem(0, 7)])
+    assert_same(dataset.__getitems__([as_collated, np.int64(1)])[0], dataset[SampleItem(0, 7)])
     store.close()  # after reads in this process, as before none
     with pytest.raises(StoreError, match="the store is closed; open it again"):
         dataset.__getitems__([0])

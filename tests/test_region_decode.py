@@ -36,7 +36,7 @@ SIZES = [(53, 37), (333, 241), (17, 100), (9, 9), (640, 480)]  # (width, height)
 KINDS = ["420", "422", "444", "gray", "progressive", "progressive 444"]
 
 
-def _photo(size: tuple[int, int], seed: int = 0) -> np.ndarray:
+def photo(size: tuple[int, int], seed: int = 0) -> np.ndarray:
     """RGB uint8: smooth colour structure plus noise, so that chroma upsampling and every DCT band matter."""
     width, height = size
     rng = np.random.default_rng(seed)
@@ -46,7 +46,7 @@ def _photo(size: tuple[int, int], seed: int = 0) -> np.ndarray:
 
 
 def _jpeg(kind: str, size: tuple[int, int], seed: int = 0) -> bytes:
-    image = Image.fromarray(_photo(size, seed))
+    image = Image.fromarray(photo(size, seed))
     out = io.BytesIO()
     if kind == "gray":
         image.convert("L").save(out, "JPEG", quality=88)
@@ -203,20 +203,23 @@ def _handle() -> int | None:
     return library.handles.current.pointer
 
 
-def test_each_thread_decodes_on_a_handle_of_its_own_made_once() -> None:
-    """A thread's decodes share one handle (no tj3Init per decode); two threads never share one."""
+def test_each_thread_decodes_on_a_handle_of_its_own() -> None:
+    """Two threads never share a handle, and one thread's decodes leave the other's handle alone (each file gets a
+    fresh handle in its own thread: `_TurboJpeg.header`)."""
     import threading  # noqa: PLC0415
 
-    if turbojpeg() is None:
+    library = turbojpeg()
+    if library is None:
         pytest.skip("no TurboJPEG 3 library in this environment")
     first = _handle()
-    assert _handle() == first
+    mine = library.handles.current
     others: list[int | None] = []
     thread = threading.Thread(target=lambda: others.extend([_handle(), _handle()]))
     thread.start()
     thread.join()
-    assert others[0] == others[1] and others[0] not in (None, first)
-    assert _handle() == first
+    assert None not in others and first not in others  # made while this thread's handle was alive
+    assert library.handles.current is mine and mine.pointer == first  # not touched by the other thread
+    assert _handle() is not None
 
 
 def _child_handles(connection) -> None:
@@ -245,7 +248,7 @@ def test_a_forked_worker_never_decodes_on_its_parents_handle() -> None:
     assert (inherited_pid, inherited_pointer) == (os.getpid(), parent)
     # The child's handle is a new one: the parent's copy stays allocated there, so it cannot have its address.
     assert child_pid == child.pid != os.getpid() and used is not None and used != parent
-    assert _handle() == parent
+    assert _handle() is not None  # the parent still decodes (on a fresh handle: one per file)
 
 
 def test_a_failed_decode_leaves_no_broken_handle_behind() -> None:
@@ -328,9 +331,9 @@ def _manifest(tmp_path: Path):
     rng = np.random.default_rng(5)
     boxes = np.array([[rng.uniform(-10, 300), rng.uniform(-10, 220), rng.uniform(10, 90), rng.uniform(10, 90)]
                       for _ in range(16)]).round()
-    frames = [cv2.cvtColor(_photo((333, 241), seed=i), cv2.COLOR_RGB2BGR) for i in range(len(boxes))]
+    frames = [cv2.cvtColor(photo((333, 241), seed=i), cv2.COLOR_RGB2BGR) for i in range(len(boxes))]
     write_lasot_sequence(tmp_path / "lasot", "fish-1", boxes, images=frames)
-    images = {f"{i:06d}.jpg": cv2.cvtColor(_photo((301, 203), seed=50 + i), cv2.COLOR_RGB2BGR) for i in range(6)}
+    images = {f"{i:06d}.jpg": cv2.cvtColor(photo((301, 203), seed=50 + i), cv2.COLOR_RGB2BGR) for i in range(6)}
     anns = [{"file_name": name, "bbox": [float(v) for v in rng.uniform(0, 150, 2)] + [40.0, 30.0], "category_id": 1}
             for name in images]
     write_coco_dataset(tmp_path / "ruod", "RUOD_ANN/instances_train.json", "RUOD_pic/train", images, anns,
@@ -378,7 +381,7 @@ def test_a_truncated_frame_is_one_error_naming_it_from_pair_dataset(tmp_path: Pa
 
 def test_a_truncated_png_named_jpg_is_the_whole_decoders_error(capfd) -> None:
     """The bytes decide, not the name: a PNG cut short is refused before libpng prints lines of its own."""
-    ok, png = cv2.imencode(".png", _photo((64, 48)))
+    ok, png = cv2.imencode(".png", photo((64, 48)))
     with pytest.raises(ImageError, match="truncated or corrupt"):
         decode_region(png[: len(png) // 2], "000000.jpg", (0, 0, 8, 8), 1)
     assert "libpng" not in capfd.readouterr().err

@@ -70,12 +70,12 @@ def packed(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return tmp / "manifest", tmp / "store"
 
 
-def _assert_same(a: dict, b: dict) -> None:
+def assert_same(a: dict, b: dict) -> None:
     """Every tensor equal bit for bit (dtype and shape too), every other value (meta) equal."""
     assert a.keys() == b.keys()
     for key in a:
         if isinstance(a[key], dict):  # meta; batched, its numbers are tensors
-            _assert_same(a[key], b[key])
+            assert_same(a[key], b[key])
         elif isinstance(a[key], torch.Tensor):
             assert a[key].dtype == b[key].dtype and a[key].shape == b[key].shape, key
             assert torch.equal(a[key], b[key]), key
@@ -95,7 +95,7 @@ def test_pairs_from_a_copied_store_equal_pairs_from_files_bit_for_bit(packed, co
     for row in range(len(manifest)):
         for seed in range(4):
             sample = files.sample(row, seed)
-            _assert_same(sample, stored.sample(row, seed))
+            assert_same(sample, stored.sample(row, seed))
             pairings.add(sample["meta"]["pairing"])
     assert pairings == {"ostrack", "uoht"}  # both ways of making a pair, on JPEG and PNG frames
 
@@ -123,7 +123,7 @@ def test_pairs_from_a_restart_store_equal_pairs_from_files(tmp_path):
         for seed in range(6):
             a, b = files.sample(0, seed), stored.sample(0, seed)
             if convention == "ostrack":
-                _assert_same(a, b)
+                assert_same(a, b)
                 continue
             for key, value in a.items():
                 if isinstance(value, torch.Tensor) and value.dtype == torch.float32 and value.dim() == 3 and \
@@ -156,7 +156,7 @@ def test_store_batches_in_workers_equal_the_files_batches_with_the_frame_files_g
     got = batches(PairDataset(manifest, config, seed=1, store=tmp_path / "store"), workers, context)
     assert len(got) == len(expected) == 3
     for a, b in zip(expected, got, strict=True):
-        _assert_same(a, b)
+        assert_same(a, b)
 
 
 def test_a_max_side_store_scales_the_boxes_to_its_smaller_frames(tmp_path):
