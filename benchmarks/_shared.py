@@ -6,6 +6,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import cv2
+import numpy as np
+
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 LASOT_ARCHIVE = SHARED / "data" / "lasot-annotations.tar.xz"
 
@@ -37,3 +40,19 @@ def best_of(fn: Callable[[], object], repeats: int = 3) -> float:
         fn()
         times.append(time.perf_counter() - start)
     return min(times)
+
+
+def jpeg_pool(rng: np.random.Generator, size: tuple[int, int], count: int) -> list[bytes]:
+    """`count` JPEGs of `size` (width, height) at quality 90, like photographs to a JPEG coder (at 1280 x 720
+    ~100-200 KB each, as LaSOT's are): blurred noise on a gradient, a light grain. Benchmarks write their frame files
+    as copies of these: a read's cost does not depend on the pixels."""
+    width, height = size
+    frames = []
+    ramp = np.linspace(0, 160, width, dtype=np.float32)[None, :, None]
+    for _ in range(count):
+        noise = rng.normal(0, 40, (height // 16, width // 16, 3)).astype(np.float32)
+        image = cv2.resize(noise, size, interpolation=cv2.INTER_CUBIC) + ramp + rng.uniform(20, 60)
+        image += rng.normal(0, 2, image.shape).astype(np.float32)
+        _, data = cv2.imencode(".jpg", np.clip(image, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
+        frames.append(data.tobytes())
+    return frames

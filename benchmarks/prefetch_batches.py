@@ -32,6 +32,7 @@ os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
+from _shared import jpeg_pool  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
 from uoht_data.layouts import write_lasot_sequence  # noqa: E402
@@ -55,25 +56,11 @@ class OneAtATime(PairDataset):
     __getitems__ = None
 
 
-def _pool(rng: np.random.Generator) -> list[bytes]:
-    """`POOL` 1280 x 720 JPEGs at quality 90: blurred noise on a gradient, a light grain."""
-    width, height = SIZE
-    ramp = np.linspace(0, 160, width, dtype=np.float32)[None, :, None]
-    frames = []
-    for _ in range(POOL):
-        noise = rng.normal(0, 40, (height // 16, width // 16, 3)).astype(np.float32)
-        image = cv2.resize(noise, SIZE, interpolation=cv2.INTER_CUBIC) + ramp + rng.uniform(20, 60)
-        image += rng.normal(0, 2, image.shape).astype(np.float32)
-        ok, data = cv2.imencode(".jpg", np.clip(image, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
-        frames.append(data.tobytes())
-    return frames
-
-
 def make_store(work: Path, sequences: int, frames: int) -> tuple[Manifest, Path]:
     """The videos written, their manifest built and packed, the frame files deleted: (manifest, store)."""
     shutil.rmtree(work, ignore_errors=True)
     rng = np.random.default_rng(0)
-    pool = _pool(rng)
+    pool = jpeg_pool(rng, SIZE, POOL)
     root = work / "lasot"
     for n in range(sequences):
         t = np.arange(frames)

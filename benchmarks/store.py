@@ -55,9 +55,8 @@ from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from pathlib import Path
 
-import cv2
 import numpy as np
-from _shared import lasot_archive
+from _shared import jpeg_pool, lasot_archive
 
 POOL = 48  # distinct frames the files are copies of
 SIZE = (1280, 720)  # LaSOT's usual frame size (width, height)
@@ -65,21 +64,6 @@ DROP_CACHES = Path("/proc/sys/vm/drop_caches")
 PREFETCH = 32  # frames asked for at once: a batch of 16 pairs
 DISK_BATCH = 128  # the page-cache disk-alone reads asked for at once
 DISK_THREADS = 16  # the disk-alone reads in flight (1, 4, 8, 16, 32, 64 measured: 16 and 32 read fastest)
-
-
-def _pool(rng: np.random.Generator, size: tuple[int, int]) -> list[bytes]:
-    """`POOL` JPEGs of `size` at quality 90 (at 1280 x 720 ~100-200 KB each as LaSOT's are): blurred noise on
-    gradients."""
-    width, height = size
-    frames = []
-    ramp = np.linspace(0, 160, width, dtype=np.float32)[None, :, None]
-    for _ in range(POOL):
-        noise = rng.normal(0, 40, (height // 16, width // 16, 3)).astype(np.float32)
-        image = cv2.resize(noise, size, interpolation=cv2.INTER_CUBIC) + ramp + rng.uniform(20, 60)
-        image += rng.normal(0, 2, image.shape).astype(np.float32)
-        ok, data = cv2.imencode(".jpg", np.clip(image, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
-        frames.append(data.tobytes())
-    return frames
 
 
 def _cut(folder: Path, frames: int) -> None:
@@ -117,7 +101,7 @@ def generate(work: Path, fraction: float, per_sequence: int, size: tuple[int, in
             chosen.append(k)
             total += counts[k]
         rng = np.random.default_rng(0)
-        pool = _pool(rng, size)
+        pool = jpeg_pool(rng, size, POOL)
         for k in chosen:
             target = root / sequences[k].parent.name / sequences[k].name
             target.parent.mkdir(parents=True, exist_ok=True)
