@@ -170,9 +170,11 @@ def test_a_pool_process_that_dies_is_one_error_naming_the_source(tmp_path: Path)
     """A pool process killed mid-shard (here it exits at once) ends the pool's map with ShardFailed, not
     BrokenProcessPool, and the build re-raises it as a SourceError that names the source and its root."""
     import os
+    from concurrent.futures import ThreadPoolExecutor
 
     from uoht_data.errors import ShardFailed
     from uoht_data.manifest.build import _assembled
+    from uoht_data.manifest.frames_write import FramesStream
     from uoht_data.manifest.process_pool import process_shard_map
     from uoht_data.sources import Plan
 
@@ -185,8 +187,9 @@ def test_a_pool_process_that_dies_is_one_error_naming_the_source(tmp_path: Path)
         yield
 
     plan = Plan(shards=[0], read=abs, assemble=lambda results: results)
-    with pytest.raises(SourceError, match=r"source 'a' \(lasot\): a pool process died") as caught:
-        _assembled(plan, died(), source, lambda _: None)
+    with ThreadPoolExecutor(1) as writer, pytest.raises(SourceError, match=r"source 'a' \(lasot\): a pool process "
+                                                                          "died") as caught:
+        _assembled(plan, died(), source, lambda _: None, FramesStream(tmp_path, source.name, writer))
     assert caught.value.path == source.root and not isinstance(caught.value, ShardFailed)
 
 

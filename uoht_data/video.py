@@ -10,7 +10,6 @@ previous key frame: its cost is in benchmarks/webuot_scale.py and docs/datasets.
 import os
 import re
 import struct
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,6 +25,7 @@ _MOOV_LIMIT = 1 << 28  # bytes: a moov larger than 256 MB is not a WebUOT-1M cli
 _HEAD = 1 << 16  # bytes read at once from a file's start
 _HEADER = struct.Struct(">I4s")  # an ISO-BMFF box header: 32-bit size, 4-byte type
 _COUNT = struct.Struct(">I")
+_LARGE = struct.Struct(">Q")  # a 64-bit box size
 
 
 @dataclass(frozen=True)
@@ -59,24 +59,29 @@ def _open(path: Path) -> cv2.VideoCapture | None:
 def probe(path: Path | str) -> VideoInfo:
     """The frame count of an MP4's video track from its header (the `stsz` sample count of the track whose handler
     is `vide`, the number FFmpeg reports as `nb_frames`), read without a decoder: a file that is not an MP4, is cut
-    short or has no video track gets a `problem` instead, and never makes FFmpeg print its own warnings."""
+    short or has no video track gets a `problem` instead, and never makes FFmpeg print its own warnings.
+
+    The file's first `_HEAD` bytes come in one read: a clip's top-level box headers (and, for a small or fast-start
+    file, its moov) are in that buffer, so a probe costs an open and one or two reads rather than a seek and a read
+    per box. Opened without blocking: a FIFO named like a clip fails at the seek instead of waiting for a writer."""
     try:
-        with _Head(path) as file:
-            size = file.size
-            if size and file.read(0, 8)[4:] != b"ftyp":
-                return VideoInfo(0, "not an MP4 (no ftyp box at its start)")
-            moov = None
-            for kind, start, end in _boxes(file, 0, size):
-                if kind == b"moov":
-                    if end - start > _MOOV_LIMIT:
-                        return VideoInfo(0, f"moov box of {end - start} bytes")
-                    moov = file.read(start, end - start)  # the body: its first child starts at byte 0
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        return VideoInfo(0, f"cannot read the video: {exc.strerror}")
+    try:
+        size = os.lseek(fd, 0, os.SEEK_END)
+        head = os.pread(fd, min(size, _HEAD), 0) if size else b""
+        if size and head[4:8] != b"ftyp":
+            return VideoInfo(0, "not an MP4 (no ftyp box at its start)")
+        moov = _moov(fd, head, size)
     except (_Broken, struct.error) as exc:  # struct.error: a 64-bit box size cut short
         return VideoInfo(0, f"broken MP4 box: {exc}" if isinstance(exc, struct.error) else str(exc))
     except OSError as exc:
         return VideoInfo(0, f"cannot read the video: {exc.strerror}")
-    if moov is None:
-        return VideoInfo(0, "no moov box in the MP4 (cut short, or not a video)")
+    finally:
+        os.close(fd)
+    if not isinstance(moov, bytes):
+        return moov or VideoInfo(0, "no moov box in the MP4 (cut short, or not a video)")
     try:
         counts = _video_tracks(moov)
     except (_Broken, struct.error) as exc:
@@ -90,56 +95,40 @@ class _Broken(Exception):
     """An MP4 box that runs past its parent's end."""
 
 
-class _Head:
-    """An open file read by position, its first `_HEAD` bytes in one read: a clip's box headers (and, for a small
-    or fast-start file, its moov) come from that buffer, so a probe costs an open and one or two reads rather than a
-    seek and a read per box (~2x faster over WebUOT-1M's 1,500 clips)."""
-
-    def __init__(self, path: Path | str) -> None:
-        # Non-blocking: a FIFO named like a clip fails at the seek below instead of waiting for a writer (the flag
-        # does nothing to a regular file's reads).
-        self._fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-        try:
-            self.size = os.lseek(self._fd, 0, os.SEEK_END)  # a FIFO fails here, as a seek does
-            self.head = os.pread(self._fd, min(self.size, _HEAD), 0) if self.size else b""
-        except BaseException:
-            os.close(self._fd)
-            raise
-
-    def __enter__(self) -> "_Head":
-        return self
-
-    def __exit__(self, *_: object) -> None:
-        os.close(self._fd)
-
-    def read(self, position: int, count: int) -> bytes:
-        """Up to `count` bytes from byte `position` (fewer at the end of the file)."""
-        if position + count <= len(self.head):
-            return self.head[position:position + count]
-        return os.pread(self._fd, count, position)
+def _read(fd: int, head: bytes, position: int, count: int) -> bytes:
+    """Up to `count` bytes from byte `position` of the file (fewer at its end), from `head` when it holds them."""
+    if position + count <= len(head):
+        return head[position:position + count]
+    return os.pread(fd, count, position)
 
 
-def _boxes(file: _Head, start: int, end: int) -> Iterator[tuple[bytes, int, int]]:
-    """The top-level boxes between byte `start` and `end` of `file`: (type, first byte after the header, end)."""
-    position, buffered, unpack = start, file.head, _HEADER.unpack_from
+def _moov(fd: int, head: bytes, end: int) -> bytes | VideoInfo | None:
+    """The body of the file's moov box (its first child at byte 0), after walking every top-level box up to byte
+    `end` (a box running past it is `_Broken`); a `VideoInfo` with the problem for an oversized moov; None without
+    one. One loop, not a generator of boxes: ~1.3x faster a probe over WebUOT-1M's 1,500 clips."""
+    position, moov, unpack, buffered = 0, None, _HEADER.unpack_from, len(head)
     while position + 8 <= end:
-        if position + 8 <= len(buffered):  # most headers: straight from the first read
-            size, kind = unpack(buffered, position)
+        if position + 8 <= buffered:  # most headers: straight from the first read
+            size, kind = unpack(head, position)
         else:
-            head = file.read(position, 8)
-            if len(head) < 8:
+            data = os.pread(fd, 8, position)
+            if len(data) < 8:
                 raise _Broken(f"box header at byte {position} cut short")
-            size, kind = _HEADER.unpack(head)
+            size, kind = _HEADER.unpack(data)
         header = 8
         if size == 1:
-            (size,), header = struct.unpack(">Q", file.read(position + 8, 8)), 16
+            (size,), header = _LARGE.unpack(_read(fd, head, position + 8, 8)), 16
         elif size == 0:
             size = end - position
         if size < header or position + size > end:
             raise _Broken(f"box {kind.decode('latin-1')!r} at byte {position} runs past the end of the file "
                           f"({position + size} > {end}): cut short")
-        yield kind, position + header, position + size
+        if kind == b"moov":
+            if size - header > _MOOV_LIMIT:
+                return VideoInfo(0, f"moov box of {size - header} bytes")
+            moov = _read(fd, head, position + header, size - header)
         position += size
+    return moov
 
 
 def _past_parent(kind: bytes, position: int) -> str:

@@ -22,6 +22,7 @@ from uoht_data.errors import CheckFailed, ManifestError, ShardFailed, SourceErro
 from uoht_data.locking import folder_lock
 from uoht_data.manifest import schema
 from uoht_data.manifest.check import bad_templates, seal_info
+from uoht_data.manifest.frames_write import FramesStream, write_frames
 from uoht_data.manifest.install import (
     OnStep,
     check_replaceable,
@@ -36,7 +37,7 @@ from uoht_data.manifest.install import (
 from uoht_data.manifest.process_pool import process_shard_map
 from uoht_data.names import printable
 from uoht_data.sources import LAYOUTS, READERS, Plan, Reject, ScanOptions, ShardMap, SourceScan, submit
-from uoht_data.sources._common import REASON_LIMIT
+from uoht_data.sources._common import REASON_LIMIT, VideoShard
 from uoht_data.spec import SourceSpec, Spec
 
 
@@ -78,7 +79,6 @@ SHARDS_PER_WORKER = 4  # shards per source and pool process: small enough to bal
 # Shards per source in this process: bounds the parse's memory (one shard's joined file bytes and parsed columns at a
 # time, ~1/8 of TrackingNet's 14M rows) while each CSV pass stays long (a pass costs ~1 ms to start).
 SHARDS_IN_PROCESS = 8
-_WRITE_BATCH = 1 << 16  # values per column-writer call in the frames write
 
 
 def build_manifest(spec: Spec, out: str | Path, strict: bool = False, workers: int = 1,
@@ -159,13 +159,14 @@ def _output_folder(given: Path) -> Path:
 def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: OnSource | None, engine: str,
                            address: str | None, step: OnStep, writer: ThreadPoolExecutor, given: Path
                            ) -> tuple[list[tuple[SourceSpec, SourceScan]], list[Future]]:
-    """Scan every source, writing each one's frames into `folder` as soon as it is checked (on `writer` with
-    `workers` > 1 and for the last source, else here); returns the scans in spec order without their frames, which
-    are freed once written (the build never holds all sources' frames), and the pending writes."""
+    """Scan every source, writing each one's frames into `folder`: a video source's shard by shard as they come back
+    (`FramesStream`, on `writer`), any other's once checked (on `writer` with `workers` > 1 and for the last source,
+    else here); returns the scans in spec order without their frames, which are freed once written (the build never
+    holds all sources' frames), and the pending writes."""
     scans: dict[int, tuple[SourceSpec, SourceScan]] = {}
     writes: list[Future] = []
     with _shard_map(engine, workers, address) as (shard_map, shards):
-        for index, raw in _scan_sources(spec, workers, on_source, shard_map, shards, step):
+        for index, raw, stream in _scan_sources(spec, workers, on_source, shard_map, shards, step, folder, writer):
             source = spec.sources[index]
             scan = _finish_source(source, raw)
             del raw
@@ -173,11 +174,14 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
                 raise SourceError(f"source {source.name!r} ({source.kind}) yields no sequence ({len(scan.rejects)} "
                                   f"reject(s)); expected {LAYOUTS[source.kind]}. Is the root right? Set "
                                   "allow_empty = true in the spec to build it anyway", source.root)
-            if workers > 1 or index == len(spec.sources) - 1:
-                writes.append(writer.submit(_write_frames, folder, source, scan.frames))
+            streamed = stream.finish(scan.frames.num_rows)
+            if streamed is not None:
+                writes.append(streamed)
+            elif workers > 1 or index == len(spec.sources) - 1:
+                writes.append(writer.submit(write_frames, folder, source.name, scan.frames))
             else:
                 with writing(given):
-                    _write_frames(folder, source, scan.frames)
+                    write_frames(folder, source.name, scan.frames)
             step(f"frames {source.name}")
             scans[index] = (source, SourceScan(scan.sequences, scan.frames.slice(0, 0), scan.rejects))
             del scan
@@ -185,10 +189,12 @@ def _scan_and_write_frames(spec: Spec, folder: Path, workers: int, on_source: On
 
 
 def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_map: ShardMap, shards: int,
-                  step: OnStep) -> Iterator[tuple[int, SourceScan]]:
-    """(index in the spec, scan) of every source: each is planned and its shards handed to `shard_map` in spec order;
-    a source without shards (an unverified COCO-format set, read whole by its plan) is assembled at once, beside the
-    shards of the sources before it, and the others are assembled in spec order as their shards come back."""
+                  step: OnStep, folder: Path, writer: ThreadPoolExecutor
+                  ) -> Iterator[tuple[int, SourceScan, FramesStream]]:
+    """(index in the spec, scan, its frames stream) of every source: each is planned and its shards handed to
+    `shard_map` in spec order; a source without shards (an unverified COCO-format set, read whole by its plan) is
+    assembled at once, beside the shards of the sources before it, and the others are assembled in spec order as
+    their shards come back, each video shard's frames handed to the source's stream as it does."""
     pending: deque[tuple[int, Plan, Iterator[object]]] = deque()  # popped: results not held once assembled
     for index, source in enumerate(spec.sources):
         options = replace(on_source(source) if on_source else ScanOptions(workers=workers), map=shard_map,
@@ -198,16 +204,25 @@ def _scan_sources(spec: Spec, workers: int, on_source: OnSource | None, shard_ma
         if plan.shards:
             pending.append((index, plan, submit(plan, options)))
         else:
-            yield index, _assembled(plan, iter(()), source, step)
+            stream = FramesStream(folder, source.name, writer)
+            yield index, _assembled(plan, iter(()), source, step, stream), stream
     while pending:
         index, plan, results = pending.popleft()
-        yield index, _assembled(plan, results, spec.sources[index], step)
+        stream = FramesStream(folder, spec.sources[index].name, writer)
+        yield index, _assembled(plan, results, spec.sources[index], step, stream), stream
 
 
-def _assembled(plan: Plan, results: Iterator[object], source: SourceSpec, step: OnStep) -> SourceScan:
-    """The source's scan from its shards' results (waiting for them), reported as `scanned <source>`."""
+def _assembled(plan: Plan, results: Iterator[object], source: SourceSpec, step: OnStep, stream: FramesStream
+               ) -> SourceScan:
+    """The source's scan from its shards' results (waiting for them), reported as `scanned <source>`; the frames of
+    each video shard go to `stream` as it comes back."""
+    parts = []
     try:
-        scan = plan.assemble(list(results))
+        for result in results:
+            if isinstance(result, VideoShard):
+                stream.add(result.scan)
+            parts.append(result)
+        scan = plan.assemble(parts)
     except ShardFailed as exc:
         raise SourceError(f"source {source.name!r} ({source.kind}): {exc.message}", source.root) from None
     step(f"scanned {source.name}")
@@ -295,19 +310,6 @@ def _summary(source: SourceSpec, scan: SourceScan) -> SourceSummary:
     return SourceSummary(name=source.name, kind=source.kind, sequences=seqs.num_rows,
                          frames=int(pc.sum(seqs.column("num_frames")).as_py() or 0),
                          visible=int(pc.sum(seqs.column("num_visible")).as_py() or 0), rejects=len(scan.rejects))
-
-
-def _write_frames(folder: Path, source: SourceSpec, frames: pa.Table) -> None:
-    """One source's frames partition."""
-    path = folder / schema.frames_file(source.name)
-    path.parent.mkdir(parents=True)
-    # Dictionary encoding only for the repeated sequence names. Float boxes: BYTE_STREAM_SPLIT + zstd, ~30 % faster
-    # to write and ~10 % smaller than plain + zstd (measured on the 3.5M LaSOT rows). Values handed to the column
-    # writers 64k at a time, not 1,024: ~20 % less time for WebUOT-1M's 1.1M rows, the same file byte for byte there
-    # (a page may end up to one batch later elsewhere; the table read back is the same).
-    pq.write_table(frames, path, compression="zstd", use_dictionary=["sequence"],
-                   column_encoding={c: "BYTE_STREAM_SPLIT" for c in ("x", "y", "w", "h")},
-                   write_statistics=["sequence", "frame"], write_page_checksum=True, write_batch_size=_WRITE_BATCH)
 
 
 def _write_tables(folder: Path, scans: list[tuple[SourceSpec, SourceScan]], rejects: pa.Table) -> None:

@@ -210,15 +210,12 @@ def _box_column(sequences: list[VideoSequence], k: int) -> np.ndarray:
 def _row_index(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per frame row: its sequence's index and its 0-based frame number (int32), without a Python loop.
 
-    A cumulative sum of sequence-start marks rather than `np.repeat`, which copies element by element and is ~5x
-    slower on the 3.5M LaSOT rows; the marks are counted with `bincount` (empty sequences share a start), ~10x
-    faster than `np.add.at` on TrackingNet's 14M rows.
+    `np.repeat` of each sequence's index and of its first row: ~3-4x faster than a cumulative sum of start marks
+    (numpy 2: 0.9 vs 4.1 ms for WebUOT-1M's 1.1M rows, 32 vs 84 ms for TrackingNet's 14M).
     """
-    total = int(counts.sum())
-    starts = np.cumsum(counts) - counts
-    marks = np.bincount(starts[1:], minlength=total + 1)[:total] if len(starts) > 1 else np.zeros(total, np.int64)
-    sequence = np.cumsum(marks, dtype=np.int32)
-    frame = np.arange(total, dtype=np.int32) - starts.astype(np.int32)[sequence] if total else np.zeros(0, np.int32)
+    starts = (np.cumsum(counts) - counts).astype(np.int32)
+    sequence = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
+    frame = np.arange(int(counts.sum()), dtype=np.int32) - np.repeat(starts, counts)
     return sequence, frame
 
 

@@ -5,6 +5,7 @@ The columns are added to a shard's table after its image checks, by sequence nam
 `verify_images` takes its metadata with it.
 """
 
+import re
 from itertools import chain
 
 import numpy as np
@@ -14,6 +15,8 @@ from uoht_data.sources._common import Reject, SourceScan, quote
 from uoht_data.sources._text import BOM, read_bytes
 
 ATTRIBUTES_TYPE = pa.map_(pa.string(), pa.int16())
+# A file of codes: fields of 1 to 5 ASCII digits, split by commas and ASCII whitespace (what `split` splits on).
+_CODES = re.compile(rb"[\s,]*[0-9]{1,5}(?:[\s,]+[0-9]{1,5})*[\s,]*")
 LANGUAGE_LIMIT = 4096  # characters of a language file kept (the longest TNL2K / WebUOT-1M sentences are ~300)
 
 
@@ -39,26 +42,24 @@ def _attribute_column(rows: list[dict[str, int] | None]) -> pa.MapArray:
                                    mask=pa.array([row is None for row in rows], pa.bool_()))
 
 
-def read_codes(path: str, sequence: str, count: int) -> tuple[np.ndarray | None, Reject | None]:
+def read_codes(path: str, sequence: str, count: int) -> tuple[list[int] | None, Reject | None]:
     """`count` comma- (or whitespace-) separated small non-negative integers; a reject naming the file and the first
     bad field when unreadable, of another length, or not integers in 0..32767. The sequence stays usable (its boxes
     do not depend on the file): every reason ends in "kept, no attributes"."""
     try:
-        data = read_bytes(path)
+        data = read_bytes(path).removeprefix(BOM)
     except OSError as exc:
         return None, Reject(sequence, path, None, f"cannot read attribute file: {exc.strerror}; kept, no attributes")
-    text = data.removeprefix(BOM).replace(b",", b" ").split()
-    # All fields ASCII digits of at most 5 (one test over the joined fields; the loop below names the first bad one).
-    small = b"".join(text).isdigit() and max(map(len, text), default=0) <= 5
-    values = list(map(int, text)) if small else []
-    if not small or max(values, default=0) > 32767:
-        for index, field in enumerate(text):
-            if not field.isdigit() or len(field) > 5 or int(field) > 32767:
-                return None, Reject(sequence, path, 1, f"attribute {index + 1} is not a small integer: "
-                                                       f"{quote(field, 20)}; kept, no attributes")
-    if len(text) != count:
-        return None, Reject(sequence, path, None, f"{len(text)} attribute codes, expected {count}; kept, no attributes")
-    return np.array(values, dtype=np.int16), None
+    text = data.replace(b",", b" ").split()
+    if _CODES.fullmatch(data):  # every field ASCII digits, at most 5 (one match; the loop below names a bad one)
+        values = list(map(int, text))
+        if len(values) == count and max(values) <= 32767:
+            return values, None
+    for index, field in enumerate(text):
+        if not field.isdigit() or len(field) > 5 or int(field) > 32767:
+            return None, Reject(sequence, path, 1, f"attribute {index + 1} is not a small integer: "
+                                                   f"{quote(field, 20)}; kept, no attributes")
+    return None, Reject(sequence, path, None, f"{len(text)} attribute codes, expected {count}; kept, no attributes")
 
 
 def read_sentence(path: str, sequence: str) -> tuple[str | None, Reject | None]:

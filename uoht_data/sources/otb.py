@@ -136,7 +136,7 @@ def _attributes(root: str, names: list[str], rejects: list[Reject]) -> dict[str,
         if bad:
             rejects.append(bad)
         elif codes is not None:
-            found[name] = dict(zip((attribute for attribute, _ in ATTRIBUTES), codes.tolist(), strict=True))
+            found[name] = dict(zip((attribute for attribute, _ in ATTRIBUTES), codes, strict=True))
     return found
 
 

@@ -105,12 +105,11 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     base = os.path.join(root, folder)
     clip_dirs = [f"{base}/{clip}" for clip in clips]
     gathered = gather_box_files([f"{d}/{BOX_FILE}" for d in clip_dirs], clips)
-    with ThreadPoolExecutor(2) as pool:
+    with ThreadPoolExecutor(1) as pool:
         parsing = pool.submit(parse_box_files, gathered, workers > 1)
-        reading = pool.submit(_read_meta, clips, clip_dirs)
+        codes, sentences = _read_meta(clips, clip_dirs)
         found = [_find_frames(clip, clip_dir) for clip, clip_dir in zip(clips, clip_dirs, strict=True)]
         box_files = parsing.result()
-        codes, sentences = reading.result()
     parsed: list[VideoSequence] = []
     attributes: dict[str, dict[str, int]] = {}
     language: dict[str, str] = {}
@@ -130,7 +129,7 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
         if bad_code:
             rejects.append(bad_code)
         elif code is not None:
-            attributes[clip] = dict(zip(names, code.tolist(), strict=True))
+            attributes[clip] = dict(zip(names, code, strict=True))
         if bad_sentence:
             rejects.append(bad_sentence)
         if sentence:
@@ -149,10 +148,11 @@ def _read_meta(clips: list[str], clip_dirs: list[str]
     return codes, [read_sentence(f"{d}/language.txt", clip) for clip, d in zip(clips, clip_dirs, strict=True)]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class _Found:
     """Where a clip's frames are, before its boxes are known: `imgs/` listed (`frames`, or `bad` saying why not), or
-    its video (`video`, with what its header says)."""
+    its video (`video`, with what its header says). Not frozen: a frozen dataclass sets each field through
+    `object.__setattr__`, ~2x the time of this one's `__init__` (1,500 of them for WebUOT-1M)."""
 
     clip_dir: str
     frames: FrameFolder | None = None
