@@ -6,7 +6,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import chi2_contingency
 
@@ -192,6 +192,7 @@ def test_pair_config_refuses_unusable_frame_sampling() -> None:
     assert not PairConfig().stacked
 
 
+@example(visible=[False] * 4, k=2, m=1, gap=1, mode="clip", seed=1)  # no visible frame: was an IndexError
 @settings(max_examples=300, deadline=None)
 @given(visible=st.lists(st.booleans(), min_size=1, max_size=40), k=st.integers(1, 4), m=st.integers(1, 6),
        gap=st.integers(1, 30), mode=st.sampled_from(["causal", "order", "clip", "trident"]), seed=st.integers(0, 99))

@@ -98,6 +98,8 @@ def clip_ids(visible: np.ndarray, k: int, m: int, max_gap: int, gap_increase: in
         ok &= visible[d * i : last + d * i]
     ok[: k - 1] = False
     shown = np.flatnonzero(visible)
+    if not len(shown):
+        return "no_visible_clip"
     if k > 1:
         ok[: shown[0] + 1] = False  # a base needs a visible frame before it
     bases = np.flatnonzero(ok)

@@ -6,6 +6,7 @@ The columns are added to a shard's table after its image checks, by sequence nam
 """
 
 import re
+from dataclasses import dataclass
 from itertools import chain
 
 import numpy as np
@@ -20,26 +21,43 @@ _CODES = re.compile(rb"[\s,]*[0-9]{1,5}(?:[\s,]+[0-9]{1,5})*[\s,]*")
 LANGUAGE_LIMIT = 4096  # characters of a language file kept (the longest TNL2K / WebUOT-1M sentences are ~300)
 
 
-def with_meta(scan: SourceScan, attributes: dict[str, dict[str, int]], language: dict[str, str]) -> SourceScan:
+@dataclass(frozen=True)
+class Codes:
+    """Attribute codes of the sequences that have them, each a list in the order of the shared `keys` (a dataset's
+    fixed attribute list): the column is built from flat lists, without a dict per sequence."""
+
+    keys: list[str]
+    rows: dict[str, list[int]]
+
+
+def with_meta(scan: SourceScan, attributes: dict[str, dict[str, int]] | Codes, language: dict[str, str]
+              ) -> SourceScan:
     """`scan` with `attributes` and `language` columns (null for a sequence that has none)."""
     names = scan.sequences.column("sequence").to_pylist()
-    attribute_column = _attribute_column([attributes.get(n) for n in names])
+    if isinstance(attributes, Codes):
+        rows = [attributes.rows.get(n) for n in names]
+        attribute_column = _attribute_column([len(attributes.keys) if r is not None else None for r in rows],
+                                             attributes.keys * sum(r is not None for r in rows),
+                                             list(chain.from_iterable(r for r in rows if r is not None)))
+    else:
+        found = [attributes.get(n) for n in names]
+        attribute_column = _attribute_column([len(r) if r is not None else None for r in found],
+                                             list(chain.from_iterable(r for r in found if r)),
+                                             list(chain.from_iterable(r.values() for r in found if r)))
     language_column = pa.array([language.get(n) for n in names], pa.string())
     sequences = scan.sequences.append_column("attributes", attribute_column).append_column("language",
                                                                                             language_column)
     return SourceScan(sequences, scan.frames, scan.rejects)
 
 
-def _attribute_column(rows: list[dict[str, int] | None]) -> pa.MapArray:
-    """The `attributes` column from its rows (None: null), built from flat key and value arrays and their offsets:
-    converting the rows as Python lists of pairs costs ~0.3 s for WebUOT-1M's 1,500 x 23 codes, this ~5 ms."""
-    lengths = np.fromiter((len(row) if row is not None else 0 for row in rows), np.int32, len(rows))
-    offsets = np.zeros(len(rows) + 1, np.int32)
-    np.cumsum(lengths, out=offsets[1:])
-    keys = pa.array(list(chain.from_iterable(row for row in rows if row)), pa.string())
-    values = pa.array(list(chain.from_iterable(row.values() for row in rows if row)), pa.int16())
-    return pa.MapArray.from_arrays(pa.array(offsets), keys, values, type=ATTRIBUTES_TYPE,
-                                   mask=pa.array([row is None for row in rows], pa.bool_()))
+def _attribute_column(lengths: list[int | None], keys: list[str], values: list[int]) -> pa.MapArray:
+    """The `attributes` column: each row's number of (key, value) pairs (None: null) and all the pairs' keys and
+    values, flat, in row order. Built from the flat arrays and their offsets: converting the rows as Python lists of
+    pairs costs ~0.3 s for WebUOT-1M's 1,500 x 23 codes, this ~5 ms."""
+    offsets = np.zeros(len(lengths) + 1, np.int32)
+    np.cumsum(np.fromiter((n or 0 for n in lengths), np.int32, len(lengths)), out=offsets[1:])
+    return pa.MapArray.from_arrays(pa.array(offsets), pa.array(keys, pa.string()), pa.array(values, pa.int16()),
+                                   type=ATTRIBUTES_TYPE, mask=pa.array([n is None for n in lengths], pa.bool_()))
 
 
 def read_codes(path: str, sequence: str, count: int) -> tuple[list[int] | None, Reject | None]:
@@ -80,4 +98,4 @@ def read_sentence(path: str, sequence: str) -> tuple[str | None, Reject | None]:
     return " ".join(text.split())[:LANGUAGE_LIMIT] or None, None
 
 
-__all__ = ["ATTRIBUTES_TYPE", "read_codes", "read_sentence", "with_meta"]
+__all__ = ["ATTRIBUTES_TYPE", "Codes", "read_codes", "read_sentence", "with_meta"]

@@ -40,7 +40,7 @@ from uoht_data.sources._common import (
 )
 from uoht_data.sources._frames import video_shard
 from uoht_data.sources._listing import list_frames, sequence_folders
-from uoht_data.sources._meta import read_codes, with_meta
+from uoht_data.sources._meta import Codes, read_codes, with_meta
 from uoht_data.sources._text import read_box_files
 from uoht_data.sources.webuot1m import ATTRIBUTES
 from uoht_data.spec import SourceSpec
@@ -123,11 +123,11 @@ def read_shard(shard: tuple[str, str, list, bool, int]) -> VideoShard:
     return VideoShard(with_meta(result.scan, attributes, {}), result.verify_rejects)
 
 
-def _attributes(root: str, names: list[str], rejects: list[Reject]) -> dict[str, dict[str, int]]:
+def _attributes(root: str, names: list[str], rejects: list[Reject]) -> Codes:
     """The 23 attribute codes of each sequence's `attributes.txt`, by WebUOT-1M's names: UW-COT220's and VMAT's
     experiments in the MMOT toolkit read them with WebUOT-1M's `att_dict`. A missing file is no attributes; a bad one
     a reject that keeps the sequence."""
-    found: dict[str, dict[str, int]] = {}
+    found = Codes([attribute for attribute, _ in ATTRIBUTES], {})
     for name in names:
         path = os.path.join(root, name, "attributes.txt")
         if not os.path.isfile(path):
@@ -136,7 +136,7 @@ def _attributes(root: str, names: list[str], rejects: list[Reject]) -> dict[str,
         if bad:
             rejects.append(bad)
         elif codes is not None:
-            found[name] = dict(zip((attribute for attribute, _ in ATTRIBUTES), codes, strict=True))
+            found.rows[name] = codes
     return found
 
 

@@ -40,7 +40,7 @@ from uoht_data.sources._common import (
 )
 from uoht_data.sources._frames import verify_sequences
 from uoht_data.sources._listing import FrameFolder, list_frames, sequence_folders
-from uoht_data.sources._meta import read_codes, read_sentence, with_meta
+from uoht_data.sources._meta import Codes, read_codes, read_sentence, with_meta
 from uoht_data.sources._text import gather_box_files, parse_box_files
 from uoht_data.spec import SourceSpec
 from uoht_data.video import VideoInfo, probe, read_video_frame
@@ -93,13 +93,13 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
 def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     """Read the clips of one shard: boxes, frames (imgs/ or the video), attributes, language, images when verified.
 
-    The box files are read first; then their one CSV pass (which holds no GIL) runs on a thread, the attribute and
-    language files are read on another (mostly system calls, which release it) and this one finds every clip's
-    frames (lists imgs/ or reads the video's header): the build's critical path over WebUOT-1M's 1,500 clips is
-    then this thread's share (benchmarks/webuot_scale.py). Then each clip is checked in order, its rejects in the
-    order of a clip-by-clip read (a clip whose boxes or frames fail names no metadata file). Paths are strings, not
-    `Path`s, and a clip's video is probed without a `stat` first (its absence is looked up only when the probe
-    fails): per clip this is most of the build's time, and the tables are the same."""
+    The box files are read first; then their one CSV pass (which holds no GIL) runs on a thread while this one reads
+    the attribute and language files and finds every clip's frames (lists imgs/ or reads the video's header). The
+    files are read here, not on a second thread: two threads that both run Python between system calls hand the GIL
+    back and forth, and the build was no faster (benchmarks/webuot_scale.py). Then each clip is checked in order,
+    its rejects in the order of a clip-by-clip read (a clip whose boxes or frames fail names no metadata file).
+    Paths are strings, not `Path`s, and a clip's video is probed without a `stat` first (its absence is looked up
+    only when the probe fails): per clip this is most of the build's time, and the tables are the same."""
     root, folder, split_name, clips, verify, workers = shard
     rejects: list[Reject] = []
     base = os.path.join(root, folder)
@@ -111,10 +111,9 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
         found = [_find_frames(clip, clip_dir) for clip, clip_dir in zip(clips, clip_dirs, strict=True)]
         box_files = parsing.result()
     parsed: list[VideoSequence] = []
-    attributes: dict[str, dict[str, int]] = {}
+    attributes = Codes([name for name, _ in ATTRIBUTES], {})
     language: dict[str, str] = {}
     videos: dict[str, str] = {}  # clip -> its video, for the clips whose frames come from it
-    names = [name for name, _ in ATTRIBUTES]
     for clip, box_file, frames, (code, bad_code), (sentence, bad_sentence) in zip(
             clips, box_files, found, codes, sentences, strict=True):
         if box_file.reject or box_file.boxes is None:
@@ -129,7 +128,7 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
         if bad_code:
             rejects.append(bad_code)
         elif code is not None:
-            attributes[clip] = dict(zip(names, code, strict=True))
+            attributes.rows[clip] = code
         if bad_sentence:
             rejects.append(bad_sentence)
         if sentence:
@@ -142,7 +141,7 @@ def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
 
 
 def _read_meta(clips: list[str], clip_dirs: list[str]
-               ) -> tuple[list[tuple[np.ndarray | None, Reject | None]], list[tuple[str | None, Reject | None]]]:
+               ) -> tuple[list[tuple[list[int] | None, Reject | None]], list[tuple[str | None, Reject | None]]]:
     """Every clip's attribute codes and language sentence, each with its reject (if any), in clip order."""
     codes = [read_codes(f"{d}/attributes.txt", clip, len(ATTRIBUTES)) for clip, d in zip(clips, clip_dirs, strict=True)]
     return codes, [read_sentence(f"{d}/language.txt", clip) for clip, d in zip(clips, clip_dirs, strict=True)]
