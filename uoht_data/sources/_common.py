@@ -143,15 +143,21 @@ def video_scan(sequences: list[VideoSequence], rejects: list[Reject]) -> SourceS
     visible = np.concatenate([s.visible for s in sequences]).astype(bool, copy=False) if sequences else \
         np.zeros(0, bool)
     # Visible frames per sequence from one running count (a `sum` per sequence is ~3 us each, 1,500 of them for
-    # WebUOT-1M): the count after a sequence's last frame less the count before its first.
-    seen = np.concatenate([[0], np.cumsum(visible, dtype=np.int64)])
+    # WebUOT-1M): the count after a sequence's last frame less the count before its first. Summed as bytes into a
+    # buffer with the leading zero: ~10x faster than a cumulative sum of bools joined to a [0].
+    seen = np.zeros(len(visible) + 1, np.int64)
+    np.cumsum(visible.view(np.uint8), out=seen[1:])
     ends = np.cumsum(counts)
+    # Every box as one (4, n) array, a contiguous row per coordinate (pyarrow converts a strided numpy column ~30x
+    # slower than a contiguous one): one concatenation copies the boxes once, ~3x faster than one per coordinate.
+    boxes = np.concatenate([s.boxes.T for s in sequences], axis=1).astype(np.float32, copy=False) if sequences \
+        else np.zeros((4, 0), np.float32)
     frames: dict[str, pa.Array] = {
         # Dictionary-encoded: one string per sequence, not per frame (3.5M strings would dominate the build).
         "sequence": pa.DictionaryArray.from_arrays(pa.array(row_sequence),
                                                    pa.array([s.sequence for s in sequences], pa.string())),
         "frame": pa.array(row_frame),
-        **{name: pa.array(_box_column(sequences, k)) for k, name in enumerate("xywh")},
+        **{name: pa.array(boxes[k]) for k, name in enumerate("xywh")},
         "visible": pa.array(visible, pa.bool_()),
     }
     for name, dtype in FLAG_COLUMNS.items():
@@ -198,13 +204,6 @@ def concat_video_scans(parts: list[SourceScan], rejects: list[Reject]) -> Source
                 else [pa.array(np.zeros(p.frames.num_rows, dtype.to_pandas_dtype()))])], dtype)
     return SourceScan(sequences=pa.concat_tables([p.sequences for p in parts]), frames=pa.table(columns),
                       rejects=rejects)
-
-
-def _box_column(sequences: list[VideoSequence], k: int) -> np.ndarray:
-    """Coordinate k of every box as one contiguous float32 array (pyarrow converts a strided numpy column ~30x
-    slower than a contiguous one, and one concatenation per column copies the boxes only once)."""
-    parts = [s.boxes[:, k] for s in sequences]
-    return np.concatenate(parts).astype(np.float32, copy=False) if parts else np.zeros(0, np.float32)
 
 
 def _row_index(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
