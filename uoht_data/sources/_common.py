@@ -8,6 +8,7 @@ the tables are the same row for row whichever it is.
 """
 
 from collections.abc import Callable, Iterable, Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -84,12 +85,18 @@ class ScanOptions:
 @dataclass(frozen=True)
 class Plan:
     """A source cut into shards: `read(shard)` (module-level, so that a process or a Ray task can run it) and
-    `assemble(results)` (results in shard order -> the source's scan). `sizes[k]` is shard k's progress count."""
+    `assemble(results)` (results in shard order -> the source's scan). `sizes[k]` is shard k's progress count.
+
+    A reader whose shard read starts work on a thread (a CSV pass) may also give it in two halves, `read(shard) ==
+    finish(start(shard))`: read in this process, each shard's `start` then runs before the `finish` of the shard
+    before it, so that the thread's work has a whole shard's time to end (`submit`)."""
 
     shards: list[Any]
     read: Callable[[Any], Any]
     assemble: Callable[[list[Any]], "SourceScan"]
     sizes: list[int] = field(default_factory=list)
+    start: Callable[[Any], Any] | None = None
+    finish: Callable[[Any], Any] | None = None
 
 
 def split(items: list[Any], count: int) -> list[list[Any]]:
@@ -101,8 +108,12 @@ def split(items: list[Any], count: int) -> list[list[Any]]:
 
 def submit(plan: Plan, options: ScanOptions) -> Iterator[Any]:
     """Hand the plan's shards to `options.map` now; the returned iterator yields their results in shard order,
-    reporting each shard's size to `options.progress` as it comes back."""
-    results = iter(options.map(plan.read, plan.shards))
+    reporting each shard's size to `options.progress` as it comes back. Read in this process (the builtin `map`), a
+    plan with `start` and `finish` is read one shard ahead (`_ahead`)."""
+    if options.map is map and plan.start is not None and plan.finish is not None:
+        results = _ahead(plan.start, plan.finish, plan.shards)
+    else:
+        results = iter(options.map(plan.read, plan.shards))
     sizes = plan.sizes or [0] * len(plan.shards)
 
     def collect() -> Iterator[Any]:
@@ -112,6 +123,31 @@ def submit(plan: Plan, options: ScanOptions) -> Iterator[Any]:
             yield result
 
     return collect()
+
+
+def _ahead(start: Callable[[Any], Any], finish: Callable[[Any], Any], shards: list[Any]) -> Iterator[Any]:
+    """`finish(start(shard))` of every shard, in order and lazily, each shard started before the one before it is
+    finished. An error is raised in shard order: a start that fails waits for the finish before it; a started shard
+    is finished (its thread joined) when a later step fails or the results are dropped."""
+    started = None
+    try:
+        for shard in shards:
+            try:
+                ahead, failed = start(shard), None
+            except Exception as exc:  # noqa: BLE001 - raised after the shard before it is finished
+                ahead, failed = None, exc
+            current, started = started, ahead
+            if current is not None:
+                yield finish(current)
+            if failed is not None:
+                raise failed
+        current, started = started, None
+        if current is not None:
+            yield finish(current)
+    finally:
+        if started is not None:
+            with suppress(Exception):  # the error (or the dropped results) that brought us here is what counts
+                finish(started)
 
 
 def run(plan: Plan, options: ScanOptions) -> "SourceScan":

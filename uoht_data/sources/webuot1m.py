@@ -18,7 +18,7 @@ Splits: `train` (the `Train` folder) and `test` (`Test`). Class names: none (the
 """
 
 import os
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
@@ -87,35 +87,67 @@ def plan(source: SourceSpec, options: ScanOptions) -> Plan:
         options.set_total(len(clips))
     shards = [(str(source.root), folder, source.split, part, source.verify_images, options.workers)
               for part in split(clips, options.shards)]
-    return Plan(shards, read_shard, partial(assemble_videos, rejects), [len(shard[3]) for shard in shards])
+    return Plan(shards, read_shard, partial(assemble_videos, rejects), [len(shard[3]) for shard in shards],
+                start_shard, finish_shard)
 
 
 def read_shard(shard: tuple[str, str, str, list[str], bool, int]) -> VideoShard:
     """Read the clips of one shard: boxes, frames (imgs/ or the video), attributes, language, images when verified.
 
-    The box files are read first; then their one CSV pass (which holds no GIL) runs on a thread while this one reads
-    the attribute and language files and finds every clip's frames (lists imgs/ or reads the video's header). The
-    files are read here, not on a second thread: two threads that both run Python between system calls hand the GIL
-    back and forth, and the build was no faster (benchmarks/webuot_scale.py). Then each clip is checked in order,
-    its rejects in the order of a clip-by-clip read (a clip whose boxes or frames fail names no metadata file).
-    Paths are strings, not `Path`s, and a clip's video is probed without a `stat` first (its absence is looked up
-    only when the probe fails): per clip this is most of the build's time, and the tables are the same."""
-    root, folder, split_name, clips, verify, workers = shard
-    rejects: list[Reject] = []
+    `start_shard`, then `finish_shard`. The box files are read first; then their one CSV pass (which holds no GIL)
+    runs on a thread while this one reads the attribute and language files and finds every clip's frames (lists
+    imgs/ or reads the video's header). The files are read here, not on a second thread: two threads that both run
+    Python between system calls hand the GIL back and forth, and the build was no faster
+    (benchmarks/webuot_scale.py). Then each clip is checked in order, its rejects in the order of a clip-by-clip read
+    (a clip whose boxes or frames fail names no metadata file). Paths are strings, not `Path`s, and a clip's video is
+    probed without a `stat` first (its absence is looked up only when the probe fails): per clip this is most of the
+    build's time, and the tables are the same."""
+    return finish_shard(start_shard(shard))
+
+
+@dataclass
+class _Started:
+    """A shard read up to its box parse, which runs on `pool`."""
+
+    shard: tuple[str, str, str, list[str], bool, int]
+    pool: ThreadPoolExecutor
+    parsing: Future
+    codes: list[tuple[list[int] | None, Reject | None]]
+    sentences: list[tuple[str | None, Reject | None]]
+    found: list["_Found"]
+
+
+def start_shard(shard: tuple[str, str, str, list[str], bool, int]) -> _Started:
+    """The first half of `read_shard`: every file read, the box parse started on a thread of its own."""
+    root, folder, _, clips, _, workers = shard
     base = os.path.join(root, folder)
     clip_dirs = [f"{base}/{clip}" for clip in clips]
     gathered = gather_box_files([f"{d}/{BOX_FILE}" for d in clip_dirs], clips)
-    with ThreadPoolExecutor(1) as pool:
+    pool = ThreadPoolExecutor(1)
+    try:
         parsing = pool.submit(parse_box_files, gathered, workers > 1)
         codes, sentences = _read_meta(clips, clip_dirs)
         found = [_find_frames(clip, clip_dir) for clip, clip_dir in zip(clips, clip_dirs, strict=True)]
-        box_files = parsing.result()
+    except BaseException:
+        pool.shutdown(cancel_futures=True)
+        raise
+    return _Started(shard, pool, parsing, codes, sentences, found)
+
+
+def finish_shard(started: _Started) -> VideoShard:
+    """The second half of `read_shard`: the parse's result, then every clip checked and the shard's tables made."""
+    root, folder, split_name, clips, verify, workers = started.shard
+    try:
+        box_files = started.parsing.result()
+    finally:
+        started.pool.shutdown()
+    rejects: list[Reject] = []
     parsed: list[VideoSequence] = []
     attributes = Codes([name for name, _ in ATTRIBUTES], {})
     language: dict[str, str] = {}
     videos: dict[str, str] = {}  # clip -> its video, for the clips whose frames come from it
     for clip, box_file, frames, (code, bad_code), (sentence, bad_sentence) in zip(
-            clips, box_files, found, codes, sentences, strict=True):
+            clips, box_files, started.found, started.codes, started.sentences, strict=True):
         if box_file.reject or box_file.boxes is None:
             rejects.extend([box_file.reject] if box_file.reject else [])
             continue
@@ -223,4 +255,4 @@ def _verify(root: Path, parsed: list[VideoSequence], videos: dict[str, Path], re
     return kept
 
 
-__all__ = ["ATTRIBUTES", "BOX_FILE", "FOLDERS", "discover", "plan", "read_shard"]
+__all__ = ["ATTRIBUTES", "BOX_FILE", "FOLDERS", "discover", "finish_shard", "plan", "read_shard", "start_shard"]
