@@ -241,18 +241,21 @@ def frame_costs(with_imgs: Path, frames: int) -> dict[str, float]:
     return costs
 
 
-def alternated(runs: dict[str, Callable[[], object]], repeats: int) -> dict[str, tuple[float, float, float]]:
+def alternated(runs: dict[str, Callable[[], object]], repeats: int
+               ) -> tuple[dict[str, tuple[float, float, float]], dict[str, list[float]]]:
     """Each of `runs` `repeats` times, taking turns (so that the load of a shared machine falls on all alike): its
     fastest wall-clock time, its fastest CPU time (this process's user + system seconds, all threads) and its fastest
-    CPU time of the calling thread alone, in seconds."""
+    CPU time of the calling thread alone, in seconds; and every round's wall time, in order."""
     best = {name: (math.inf, math.inf, math.inf) for name in runs}
+    walls: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(repeats):
         for name, run in runs.items():
             wall, cpu, own = time.perf_counter(), time.process_time(), time.thread_time()
             run()
             wall, cpu, own = time.perf_counter() - wall, time.process_time() - cpu, time.thread_time() - own
             best[name] = (min(best[name][0], wall), min(best[name][1], cpu), min(best[name][2], own))
-    return best
+            walls[name].append(wall)
+    return best, walls
 
 
 def load_average() -> str:
@@ -298,17 +301,20 @@ def main() -> None:
     print(f"synthetic WebUOT-1M: {clips} clips, {frames} frames, {size / 1e6:.0f} MB on disk "
           f"(generated in {time.perf_counter() - start:.0f} s)")
     print(f"before the build timings: {load_average()}")
-    best = alternated({"toolkit": lambda: toolkit_loader(root),
-                       "build": lambda: build_manifest(spec(root, False, args.work), args.work / "m")}, args.repeats)
+    best, walls = alternated({"toolkit": lambda: toolkit_loader(root),
+                              "build": lambda: build_manifest(spec(root, False, args.work), args.work / "m")},
+                             args.repeats)
     (base_wall, base_cpu, _), (build_wall, build_cpu, build_own) = best["toolkit"], best["build"]
     rows = len(load_manifest(args.work / "m"))
+    rounds = sorted(t / b for t, b in zip(walls["toolkit"], walls["build"], strict=True))
     print(f"build (verify_images off, one process), best of {args.repeats} taking turns, {load_average()}:")
     print(f"  wall: build {build_wall:.2f} s for {rows} clips, MMOT toolkit loader {base_wall:.2f} s -> "
           f"{base_wall / build_wall:.1f}x (goal >= 5x)")
+    print(f"  wall, round by round (each round's loader over its build): {rounds[0]:.1f}x to {rounds[-1]:.1f}x, "
+          f"median {rounds[len(rounds) // 2]:.1f}x, {sum(r >= 5 for r in rounds)} of {len(rounds)} rounds >= 5x")
     print(f"  CPU:  build {build_cpu:.2f} s, MMOT toolkit loader {base_cpu:.2f} s -> {base_cpu / build_cpu:.1f}x")
-    print(f"  the build's calling thread alone: {build_own:.2f} s of CPU (the rest is the box parse, the metadata "
-          "reads and the frames write on helper threads: with a core free for them the wall time nears this plus "
-          "the frames write it waits for)")
+    print(f"  the build's calling thread alone: {build_own:.2f} s of CPU (the rest is the box parse and the frames "
+          "write, each shard's beside the next shards' reads, on helper threads)")
     verified = best_of(lambda: build_manifest(spec(root, True, args.work), args.work / "mv"), 1)
     print(f"build (verify_images on: first and last frame of every clip decoded): {verified:.2f} s")
     (imported, loaded, indexed), whole, bare = fresh_process(args.work / "m", args.repeats)
