@@ -154,6 +154,27 @@ def test_build_killed_at_each_swap_step(tmp_path: Path, use_exchange: bool, step
     assert len(load_manifest(out)) == 3 and _hidden(tmp_path) == []
 
 
+@pytest.mark.parametrize("step", ["scanned lasot", "frames lasot"])
+def test_build_killed_while_its_frames_stream_keeps_the_old_manifest(tmp_path: Path, step: str) -> None:
+    """SIGKILL once the shards' frame rows are being written into the hidden build folder (row groups on the writer
+    thread, `FramesStream`): `--out` keeps the old manifest byte for byte, the next start removes the half-written
+    folder, and the next build completes."""
+    spec_path = _lasot(tmp_path, 2)
+    out = tmp_path / "m"
+    build_manifest(load_spec(spec_path), out)
+    old = _files(out)
+    for k in range(3, 12):
+        write_lasot_sequence(tmp_path / "LaSOT", f"bird-{k}", np.ones((30, 4)))
+    done = subprocess.run([sys.executable, "-c", KILL, str(spec_path), str(out), step, "1"], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == -9, done.stderr
+    assert _files(out) == old and len(_hidden(tmp_path)) == 1
+    recover(out)
+    assert _hidden(tmp_path) == [] and _files(out) == old
+    build_manifest(load_spec(spec_path), out)
+    assert len(load_manifest(out)) == 11 and _hidden(tmp_path) == []
+
+
 def test_leftovers_of_a_live_build_are_left_alone(tmp_path: Path) -> None:
     """A hidden folder whose process still runs (here: this one) may be another build in progress."""
     spec = load_spec(_lasot(tmp_path, 1))
