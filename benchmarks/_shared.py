@@ -1,6 +1,7 @@
 """What the benchmark scripts need from outside the repository, checked up front with one clear line (exit 2)."""
 
 import importlib.util
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -56,3 +57,14 @@ def jpeg_pool(rng: np.random.Generator, size: tuple[int, int], count: int) -> li
         _, data = cv2.imencode(".jpg", np.clip(image, 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
         frames.append(data.tobytes())
     return frames
+
+
+def evict(paths: list[Path]) -> None:
+    """Drop the files' data from the page cache (written pages are flushed first, so that they can be dropped)."""
+    for path in paths:
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fdatasync(fd)
+            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        finally:
+            os.close(fd)

@@ -32,7 +32,7 @@ os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from _shared import jpeg_pool  # noqa: E402
+from _shared import evict, jpeg_pool  # noqa: E402
 from torch.utils.data import DataLoader  # noqa: E402
 
 from uoht_data.layouts import write_lasot_sequence  # noqa: E402
@@ -78,17 +78,6 @@ def make_store(work: Path, sequences: int, frames: int) -> tuple[Manifest, Path]
     return load_manifest(work / "manifest"), work / "store"
 
 
-def evict(store: Path) -> None:
-    """Drop the store's shards from the page cache (flushed first: a page not yet written back is not dropped)."""
-    for shard in sorted(store.glob("shard-*.bin")):
-        fd = os.open(shard, os.O_RDONLY)
-        try:
-            os.fdatasync(fd)
-            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-        finally:
-            os.close(fd)
-
-
 def passes(kind: type[PairDataset], manifest: Manifest, store_dir: Path, args: argparse.Namespace
            ) -> list[tuple[float, float, int]]:
     """One epoch of `args.batches` batches on a freshly opened, evicted store, then the same epoch again (its frames
@@ -98,7 +87,7 @@ def passes(kind: type[PairDataset], manifest: Manifest, store_dir: Path, args: a
     sampler = HybridSampler(manifest, args.batch * args.batches, seed=1)
     loader = DataLoader(dataset, batch_size=args.batch, sampler=sampler, num_workers=args.workers,
                         worker_init_fn=init_worker, multiprocessing_context="fork" if args.workers else None)
-    evict(store_dir)
+    evict(sorted(store_dir.glob("shard-*.bin")))  # the store's shards out of the page cache
     timings = []
     for _ in ("cold", "warm"):
         wall, cpu = time.perf_counter(), time.process_time()

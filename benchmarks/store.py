@@ -56,7 +56,7 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-from _shared import jpeg_pool, lasot_archive
+from _shared import evict, jpeg_pool, lasot_archive
 
 POOL = 48  # distinct frames the files are copies of
 SIZE = (1280, 720)  # LaSOT's usual frame size (width, height)
@@ -117,17 +117,6 @@ def generate(work: Path, fraction: float, per_sequence: int, size: tuple[int, in
               f"{time.perf_counter() - started:.0f} s under {work}")
     files = list(root.rglob("*.jpg"))
     return root, len(files), sum(p.stat().st_size for p in files), int(done.read_text())
-
-
-def evict(paths: list[Path]) -> None:
-    """Drop the files' data from the page cache (written pages are flushed first, so that they can be dropped)."""
-    for path in paths:
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fdatasync(fd)
-            os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
-        finally:
-            os.close(fd)
 
 
 def drop_caches(level: int) -> str | None:
